@@ -1,4 +1,7 @@
-"""Tests of depth pre-processing, augmentation, sensor noise and annotation lifting (thesis Section 4.3.2)."""
+"""Tests of depth pre-processing, augmentation sampling, sensor noise and annotation lifting (thesis Section 4.3.2).
+
+Pixels have integer centres: pixel ``(r, c)`` covers ``[c - 0.5, c + 0.5) x [r - 0.5, r + 0.5)``.
+"""
 
 from __future__ import annotations
 
@@ -6,11 +9,8 @@ import numpy as np
 import pytest
 
 from hands.data.depth import (
-    Augmentation,
-    augment_crop,
     crop_to_keypoints,
     crop_transform,
-    denormalize_depth,
     depth_edges,
     keypoints_to_crop,
     kinect_noise,
@@ -18,7 +18,6 @@ from hands.data.depth import (
     normalize_depth,
     preprocess_depth,
     quantize_depth,
-    random_augment,
     sample_augmentation,
 )
 
@@ -45,13 +44,16 @@ def _hand_image():
 def test_crop_transform_hand_computed():
     K = np.array([[500.0, 0.0, 100.0], [0.0, 400.0, 80.0], [0.0, 0.0, 1.0]])
     t = crop_transform(K, [0.1, -0.05, 0.5], cube_mm=300.0, size=128)
-    # centre projects to (100 + 500 * 0.2, 80 - 400 * 0.1) = (200, 40); window 300 x 240 px
+    # centre projects to (100 + 500 * 0.2, 80 - 400 * 0.1) = (200, 40); window 300 x 240 px, whose left / top
+    # edge (u = 50, v = -80) is the crop's outer edge -0.5 (integer pixel centres)
     sx, sy = 128 / 300.0, 128 / 240.0
-    np.testing.assert_allclose(t.affine, [[sx, 0, -sx * (200 - 150)], [0, sy, -sy * (40 - 120)]])
-    np.testing.assert_allclose(keypoints_to_crop(np.array([0.1, -0.05, 0.5]), t), [64.0, 64.0, 0.0])
+    np.testing.assert_allclose(t.affine, [[sx, 0, -sx * (200 - 150) - 0.5], [0, sy, -sy * (40 - 120) - 0.5]])
+    np.testing.assert_allclose(t.affine @ [50.0, -80.0, 1.0], [-0.5, -0.5])
+    # the centre lands between the crop's pixels 63 and 64
+    np.testing.assert_allclose(keypoints_to_crop(np.array([0.1, -0.05, 0.5]), t), [63.5, 63.5, 0.0])
     # crop focal lengths: f * size / window = size * z / cube
     np.testing.assert_allclose(np.diag(t.K_crop)[:2], [128 * 500 / 300.0, 128 * 500 / 300.0])
-    np.testing.assert_allclose(t.inverse_affine @ [64.0, 64.0, 1.0], [200.0, 40.0])
+    np.testing.assert_allclose(t.inverse_affine @ [63.5, 63.5, 1.0], [200.0, 40.0])
 
 
 def test_keypoint_round_trip_below_one_pixel():
@@ -72,9 +74,9 @@ def test_keypoint_lands_on_its_pixel_in_the_crop():
     d[240:247, 320:327] = 600.0  # a 7 x 7 marked block, larger than a crop pixel's footprint (~2.3 px)
     centre = _backproject(330, 250, 620.0)
     crop = preprocess_depth(d, K_NYU, centre)
-    kp = _backproject(323.5, 243.5, 600.0)  # centre of the block, on its surface
+    kp = _backproject(323.0, 243.0, 600.0)  # centre of the block (pixel centres 320 .. 326), on its surface
     u, v, z = keypoints_to_crop(kp, crop.transform)
-    assert crop.depth[int(v), int(u)] == pytest.approx(z, abs=1e-6)
+    assert crop.depth[int(np.floor(v + 0.5)), int(np.floor(u + 0.5))] == pytest.approx(z, abs=1e-6)
     assert z == pytest.approx((600.0 - crop.transform.centre_mm) / 150.0)
 
 
@@ -86,7 +88,7 @@ def test_normalised_range_background_and_out_of_cube():
     hand = crop.depth < 1.0
     assert 0.1 < hand.mean() < 0.9
     # depths within the cube map linearly; the far wall (1500 mm) and no-reading pixels are background 1
-    mm = denormalize_depth(crop.depth, crop.transform)
+    mm = np.where(hand, crop.transform.centre_mm + crop.depth * 150.0, 0.0)
     assert mm[hand].min() >= 620 - 0.2 * 56 - 1e-3 and mm[hand].max() <= 620 + 0.2 * 56 + 1e-3
     np.testing.assert_array_equal(mm[~hand], 0.0)
     assert normalize_depth(np.array([[0.0, np.nan, 470.0, 770.0, 769.0]]), 620.0).tolist() == [
@@ -101,7 +103,7 @@ def test_recentre_moves_along_the_ray_to_the_mean_hand_depth():
     c0 = _backproject(330, 250, 600.0)
     crop = preprocess_depth(d, K_NYU, c0)
     np.testing.assert_allclose(crop.transform.centre_m, c0 * 650.0 / 600.0)
-    np.testing.assert_allclose(keypoints_to_crop(crop.transform.centre_m, crop.transform), [64, 64, 0])
+    np.testing.assert_allclose(keypoints_to_crop(crop.transform.centre_m, crop.transform), [63.5, 63.5, 0])
     np.testing.assert_allclose(crop.depth[crop.depth < 1], 0.0, atol=1e-6)  # the plate is at the new centre
     fixed = preprocess_depth(d, K_NYU, c0, recentre=False)
     np.testing.assert_allclose(fixed.transform.centre_m, c0)
@@ -131,62 +133,6 @@ def test_preprocess_bad_arguments():
 
 
 # ---------------------------------------------------------------------------------------- augmentation
-
-
-def _marked_crop(row, col, size=128):
-    d = np.full((size, size), 1.0, dtype=np.float32)
-    d[20:108, 30:100] = 0.2
-    d[row, col] = -0.5
-    return d
-
-
-def test_rotation_by_90_degrees_keeps_a_keypoint_on_its_marked_pixel():
-    d = _marked_crop(40, 50)
-    kp = np.array([[50.5, 40.5, -0.5]])
-    for k in (1, 2, 3):
-        out, new = augment_crop(d, kp, Augmentation(rotation_rad=k * np.pi / 2))
-        u, v = new[0, :2]
-        assert out[int(np.floor(v)), int(np.floor(u))] == -0.5
-        assert (out == -0.5).sum() == 1
-
-
-def test_arbitrary_rotation_translation_keeps_keypoint_on_marked_block():
-    rng = np.random.default_rng(5)
-    for _ in range(20):
-        r, c = rng.integers(30, 98, 2)
-        d = np.full((128, 128), 1.0, dtype=np.float32)
-        d[r - 1 : r + 2, c - 1 : c + 2] = -0.5  # 3 x 3 block, keypoint at its centre pixel
-        kp = np.array([[c + 0.5, r + 0.5, -0.5]])
-        out, new, aug = random_augment(d, kp, rng, max_translation_px=10.0, max_depth_offset_mm=0.0)
-        u, v = new[0, :2]
-        assert out[int(np.floor(v)), int(np.floor(u))] == pytest.approx(-0.5), aug
-
-
-def test_rotation_direction_and_translation_hand_computed():
-    d = _marked_crop(64, 100)  # 36 px right of the centre (64, 64) (pixel centre 100.5)
-    kp = np.array([[100.5, 64.5, -0.5]])
-    _, new = augment_crop(d, kp, Augmentation(rotation_rad=np.pi / 2, translation_px=(3.0, -2.0)))
-    # +90 deg about +z (y down): right -> down
-    np.testing.assert_allclose(new[0, :2], [64 - 0.5 + 3.0, 64 + 36.5 - 2.0])
-
-
-def test_depth_offset_moves_hand_and_keypoints_not_background():
-    d = _marked_crop(40, 50)
-    kp = np.array([[50.5, 40.5, -0.5], [0.0, 0.0, 0.3]])
-    out, new = augment_crop(d, kp, Augmentation(depth_offset_mm=30.0))
-    np.testing.assert_allclose(out[d == 1.0], 1.0)
-    np.testing.assert_allclose(out[d == 0.2], 0.4, atol=1e-6)
-    np.testing.assert_allclose(new[:, 2], [-0.3, 0.5])
-    out, _ = augment_crop(d, kp, Augmentation(depth_offset_mm=-300.0))
-    np.testing.assert_allclose(out[d < 1.0], -1.0)  # clipped to the front of the cube
-
-
-def test_identity_augmentation_is_identity():
-    d = _marked_crop(40, 50)
-    kp = np.array([[50.5, 40.5, -0.5]])
-    out, new = augment_crop(d, kp, Augmentation())
-    np.testing.assert_array_equal(out, d)
-    np.testing.assert_array_equal(new, kp)
 
 
 def test_sample_augmentation_is_seeded_and_in_range():
@@ -263,10 +209,10 @@ def test_kinect_noise_switches():
 def test_lift_annotations_visible_occluded_and_missing_depth():
     d = np.zeros((480, 640))
     d[100, 200] = 550.0
-    uv = np.array([[200.5, 100.5], [300.0, 50.0], [10.2, 10.7], [-5.0, 3.0]])
+    uv = np.array([[200.4, 99.6], [300.0, 50.0], [10.2, 10.7], [-5.0, 3.0]])  # (200.4, 99.6) is pixel (100, 200)
     lifted = lift_annotations(d, uv, visible=[True, False, True, True], K=K_NYU)
     np.testing.assert_array_equal(lifted.is_3d, [True, False, False, False])
-    np.testing.assert_allclose(lifted.points_m[0], _backproject(200.5, 100.5, 550.0))
+    np.testing.assert_allclose(lifted.points_m[0], _backproject(200.4, 99.6, 550.0))
     assert np.isnan(lifted.points_m[1:]).all()
     np.testing.assert_allclose(np.linalg.norm(lifted.rays, axis=1), 1.0)
     ray = _backproject(300.0, 50.0, 1000.0)

@@ -23,7 +23,7 @@ def _coverage(g, shape):
     """How many cells cover each pixel."""
     cover = np.zeros(shape, dtype=int)
     for (x, y), s in zip(g.centres, g.sigmas, strict=True):
-        x0, y0, side = int(x - s), int(y - s), int(2 * s)
+        x0, y0, side = int(x - s + 0.5), int(y - s + 0.5), int(2 * s)  # integer pixel centres
         cover[y0 : y0 + side, x0 : x0 + side] += 1
     return cover
 
@@ -40,7 +40,7 @@ def test_aligned_constant_square_is_one_cell():
     d = np.zeros((64, 64))
     d[32:64, 0:32] = 700.0  # bottom-left quadrant
     g = quadtree_gaussians(d)
-    np.testing.assert_array_equal(g.centres, [[16.0, 48.0]])
+    np.testing.assert_array_equal(g.centres, [[15.5, 47.5]])  # columns 0..31, rows 32..63
     np.testing.assert_array_equal(g.sigmas, [16.0])
     np.testing.assert_array_equal(g.depths, [700.0])
 
@@ -54,7 +54,7 @@ def test_unaligned_constant_square_tiles_exactly():
     np.testing.assert_allclose(g.depths, 612.5)
     # the largest cell fits in the square's aligned interior: rows 16..31, cols 16..31
     assert g.sigmas.max() == 8.0
-    assert [16.0 + 8.0, 16.0 + 8.0] in g.centres.tolist()
+    assert [16.0 + 7.5, 16.0 + 7.5] in g.centres.tolist()
 
 
 def test_step_edge_forces_splits_hand_counted():
@@ -99,7 +99,7 @@ def test_background_dropped_and_foreground_tiled_non_power_of_two():
     assert cover[100:].sum() == 0 and cover[:, 70:].sum() == 0
     # each depth is the mean of its cell
     for (x, y), s, z in zip(g.centres, g.sigmas, g.depths, strict=True):
-        block = d[int(y - s) : int(y + s), int(x - s) : int(x + s)]
+        block = d[int(y - s + 0.5) : int(y + s + 0.5), int(x - s + 0.5) : int(x + s + 0.5)]
         assert z == pytest.approx(block.mean(), abs=1e-3)
         assert block.max() - block.min() < 20.0
 
@@ -109,7 +109,7 @@ def test_min_size_keeps_majority_valid_cells():
     d[0, 0], d[0, 1], d[1, 0] = 500.0, 510.0, 530.0  # 3 of 4 valid, range 30 mm -> still the smallest cell
     d[2, 2] = 800.0  # 1 of 4 valid -> dropped
     g = quadtree_gaussians(d, min_size=2)
-    np.testing.assert_array_equal(g.centres, [[1.0, 1.0]])
+    np.testing.assert_array_equal(g.centres, [[0.5, 0.5]])  # pixels 0..1
     np.testing.assert_array_equal(g.sigmas, [1.0])
     np.testing.assert_allclose(g.depths, [(500 + 510 + 530) / 3])
 
@@ -163,7 +163,7 @@ def test_batch_drops_smallest_cells_first():
     d[15, 15], d[14, 14] = 700.0, 710.0  # two 1-px cells
     batch = quadtree_gaussians_batch(d[None], n_max=3)
     np.testing.assert_array_equal(batch.sigmas[0], [4.0, 2.0, 0.5])
-    np.testing.assert_array_equal(batch.centres[0, 2], [14.5, 14.5])  # raster order: (14, 14) before (15, 15)
+    np.testing.assert_array_equal(batch.centres[0, 2], [14.0, 14.0])  # raster order: (14, 14) before (15, 15)
     np.testing.assert_array_equal(batch.n_dropped, [1])
     assert batch.mask.all()
 
@@ -176,7 +176,7 @@ def test_torch_input_and_output():
     assert isinstance(batch.centres, torch.Tensor) and batch.centres.dtype == torch.float32
     assert batch.mask.dtype == torch.bool
     assert batch.mask.tolist() == [[True, False], [False, False]]
-    assert batch.centres[0, 0].tolist() == [2.0, 2.0]
+    assert batch.centres[0, 0].tolist() == [1.5, 1.5]
 
 
 @pytest.mark.parametrize(

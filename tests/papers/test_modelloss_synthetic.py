@@ -1,4 +1,5 @@
-"""Tests of the synthetic chapter-4 depth datasets and the real-NYU path (hands.data.synthetic_depth)."""
+"""Tests of the synthetic chapter-4 depth datasets (papers/modelloss/synthetic.py), their container and cache
+(depthset.py, hands.data.cache) and the real-NYU adapter (data.py)."""
 
 from __future__ import annotations
 
@@ -7,10 +8,13 @@ from dataclasses import fields
 import numpy as np
 import pytest
 
-from hands.data import synthetic_depth as sd
-from hands.data.nyu import NYU_TO_21, write_nyu_fixture
+from hands.data.cache import MEMORY, read_npz, write_npz
+from hands.data.nyu import LAB_6, NYU_TO_21, keypoints21_to_nyu36, write_nyu_fixture
 from hands.errors import DataError
 from hands.metrics import median_mean
+from hands.papers.modelloss import data as mdata
+from hands.papers.modelloss import depthset as dset
+from hands.papers.modelloss import synthetic as sd
 
 N = 12
 
@@ -30,8 +34,12 @@ def sets(cache):
     }
 
 
-def _assert_same(a: sd.DepthSet, b: sd.DepthSet) -> None:
-    for f in fields(sd.DepthSet):
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.linalg.norm(v, axis=-1, keepdims=True)
+
+
+def _assert_same(a: dset.DepthSet, b: dset.DepthSet) -> None:
+    for f in fields(dset.DepthSet):
         x, y = getattr(a, f.name), getattr(b, f.name)
         if isinstance(x, np.ndarray):
             np.testing.assert_array_equal(x, y, err_msg=f.name)
@@ -45,7 +53,7 @@ def _pixels(points: np.ndarray, K: np.ndarray) -> np.ndarray:
     return np.rint(uvw[..., :2] / uvw[..., 2:3]).astype(np.int64)
 
 
-def _on_foreground(ds: sd.DepthSet, points: np.ndarray) -> np.ndarray:
+def _on_foreground(ds: dset.DepthSet, points: np.ndarray) -> np.ndarray:
     px = _pixels(points, ds.K)
     inside = ((px >= 0) & (px < ds.depth.shape[-1])).all(-1)
     n = np.broadcast_to(np.arange(len(ds))[:, None], inside.shape)
@@ -73,38 +81,44 @@ def test_cache_hit_returns_identical_data_and_reads_the_file(sets, cache):
     path = cache / f"{ds.fingerprint}.npz"
     assert path.is_file()
     assert not list(cache.glob("*.tmp")), "temporary files left behind"
+    assert sd.handid_like(N, seed=0, cache_dir=cache) is ds  # the same invocation: shared from memory
+    MEMORY.clear()
     again = sd.handid_like(N, seed=0, cache_dir=cache)
+    assert again is not ds
     _assert_same(ds, again)
     # a valid file under that fingerprint is what the generator returns: the cache is really read
     marked = ds.subset(slice(None))
-    marked.fingerprint = ds.fingerprint
     marked.subject = marked.subject + 1000
-    sd.save_depthset(marked, path)
+    write_npz(path, marked.to_arrays(), ds.fingerprint)
+    MEMORY.clear()
     assert (sd.handid_like(N, seed=0, cache_dir=cache).subject >= 1000).all()
-    sd.save_depthset(ds, path)  # restore
+    write_npz(path, ds.to_arrays(), ds.fingerprint)  # restore
+    MEMORY.clear()
+
+
+def test_depth_is_held_as_uint16_and_arrays_are_read_only(sets):
+    ds = sets["nyu"]
+    assert ds.depth_dmm.dtype == np.uint16
+    assert ds.nbytes < 3 * ds.depth_dmm.nbytes  # depth dominates: 2 bytes a pixel, no float copies
+    np.testing.assert_allclose(ds.depth_mm_at(3), ds.depth_dmm[3] / 10.0, rtol=1e-7)
+    np.testing.assert_array_equal(ds.depth_at(slice(2, 4)), ds.depth[2:4])
+    with pytest.raises(ValueError, match="read-only"):
+        ds.keypoints[0, 0, 0] = 1.0
 
 
 @pytest.mark.parametrize("damage", ["garbage", "truncated", "empty"])
 def test_corrupt_cache_is_regenerated(tmp_path, damage):
+    MEMORY.clear()  # the disk cache is under test
     ds = sd.nyu_like(3, seed=5, cache_dir=tmp_path)
     path = tmp_path / f"{ds.fingerprint}.npz"
     raw = path.read_bytes()
     path.write_bytes({"garbage": b"not a zip file", "truncated": raw[: len(raw) // 2], "empty": b""}[damage])
     with pytest.raises(DataError, match=path.name):
-        sd.load_depthset(path)
+        read_npz(path, dset.ARRAYS)
+    MEMORY.clear()
     again = sd.nyu_like(3, seed=5, cache_dir=tmp_path)
     _assert_same(ds, again)
-    _assert_same(ds, sd.load_depthset(path, ds.fingerprint))  # rewritten
-
-
-def test_load_depthset_errors_are_one_line(tmp_path):
-    with pytest.raises(DataError) as e:
-        sd.load_depthset(tmp_path / "missing.npz")
-    assert "\n" not in str(e.value) and "missing.npz" in str(e.value)
-    ds = sd.nyu_like(2, seed=0)
-    sd.save_depthset(ds, tmp_path / "a.npz")
-    with pytest.raises(DataError, match="fingerprint"):
-        sd.load_depthset(tmp_path / "a.npz", "0" * 16)
+    _assert_same(ds, dset.DepthSet.from_arrays(read_npz(path, dset.ARRAYS, ds.fingerprint), ds.fingerprint))
 
 
 # ---------------------------------------------------------------------------------------- pre-processing
@@ -130,7 +144,7 @@ def test_crop_is_normalised_thesis_way(sets, name):
     uvw = np.einsum("nij,nj->ni", ds.K, ds.centre)
     np.testing.assert_allclose(uvw[:, :2] / uvw[:, 2:], 63.5, atol=1e-6)
     # depth is stored on a 0.1 mm grid
-    np.testing.assert_allclose(ds.depth_mm * 10.0, np.rint(ds.depth_mm * 10.0), atol=2e-3)
+    assert ds.depth_dmm.dtype == np.uint16
 
 
 @pytest.mark.parametrize("name", ["nyu", "nyu_test", "handid", "him"])
@@ -139,7 +153,7 @@ def test_true_keypoints_project_onto_the_hand(sets, name):
     fg = _on_foreground(ds, ds.keypoints_true)
     assert fg.mean() > 0.75, fg.mean()
     # and the keypoints lie near the observed surface (inside fingers, not centimetres away)
-    med, _ = median_mean(sd.mdpc_of(ds, ds.keypoints_true))
+    med, _ = median_mean(dset.mdpc_of(ds, ds.keypoints_true))
     assert 1.0 < med < 15.0, med
 
 
@@ -168,8 +182,8 @@ def test_him_labels_project_right_but_sit_off_the_joints(sets):
     assert err_mm.mean() > 10.0
     # pose dependent: not one constant offset
     assert err_mm.std() > 3.0
-    lab, _ = median_mean(sd.mdpc_of(ds))
-    true, _ = median_mean(sd.mdpc_of(ds, ds.keypoints_true))
+    lab, _ = median_mean(dset.mdpc_of(ds))
+    true, _ = median_mean(dset.mdpc_of(ds, ds.keypoints_true))
     assert lab > 1.5 * true, (lab, true)
 
 
@@ -190,14 +204,14 @@ def test_him_bias_formula_by_hand():
 def test_handid_occluded_keypoints_are_exactly_the_2d_only_ones(sets):
     ds = sets["handid"]
     lab6 = np.zeros(21, bool)
-    lab6[list(sd.LAB_6)] = True
+    lab6[list(LAB_6)] = True
     np.testing.assert_array_equal(ds.label3d | ds.label2d, np.broadcast_to(lab6, ds.label3d.shape))
     assert not (ds.label3d & ds.label2d).any()
     assert ds.label3d.sum() > ds.label2d.sum() > 0  # mostly visible, some occluded
-    tol = dict(zip(sd.LAB_6, sd._VISIBLE_TOL_MM, strict=True))
+    tol = dict(zip(LAB_6, sd._VISIBLE_TOL_MM, strict=True))
     px = _pixels(ds.rays, ds.K)  # the annotated pixel of every label
     for i in range(N):
-        for j in sd.LAB_6:
+        for j in LAB_6:
             c, r = px[i, j]
             z_true = ds.keypoints_true[i, j, 2] * 1000.0
             if ds.label3d[i, j]:
@@ -219,7 +233,7 @@ def test_handid_occluded_keypoints_are_exactly_the_2d_only_ones(sets):
             assert np.abs(px[i, j] - t).max() <= 8
     np.testing.assert_allclose(np.linalg.norm(ds.rays, axis=-1), 1.0)
     # 2-D-only placeholders lie on their rays
-    cos = np.einsum("nkc,nkc->nk", sd._unit(ds.keypoints), ds.rays)
+    cos = np.einsum("nkc,nkc->nk", _unit(ds.keypoints), ds.rays)
     np.testing.assert_allclose(cos[ds.label2d], 1.0, atol=1e-9)
 
 
@@ -262,12 +276,12 @@ def nyu_root(tmp_path_factory):
 
 def test_keypoints21_to_nyu36_inverts_the_all21_mapping(sets):
     kp = sets["nyu"].keypoints_true
-    np.testing.assert_allclose(np.einsum("kj,njc->nkc", NYU_TO_21, sd.keypoints21_to_nyu36(kp)), kp, atol=1e-12)
+    np.testing.assert_allclose(np.einsum("kj,njc->nkc", NYU_TO_21, keypoints21_to_nyu36(kp)), kp, atol=1e-12)
 
 
 def test_nyu_folder_round_trips_to_a_depthset(nyu_root, tmp_path):
     root, joints = nyu_root
-    ds = sd.nyu_from_folder(root, "test", cache_dir=tmp_path)
+    ds = mdata.nyu_from_folder(root, "test", cache_dir=tmp_path)
     ds.check()
     assert len(ds) == 4 and ds.source == "nyu"
     kp = np.einsum("kj,njc->nkc", NYU_TO_21, joints)
@@ -279,7 +293,7 @@ def test_nyu_folder_round_trips_to_a_depthset(nyu_root, tmp_path):
     assert ds.depth.min() >= -1.0 and ds.depth.max() <= 1.0
     np.testing.assert_array_equal(ds.depth_mm > 0, ds.depth < 1.0)
     assert _on_foreground(ds, ds.keypoints).mean() > 0.75
-    med, _ = median_mean(sd.mdpc_of(ds))
+    med, _ = median_mean(dset.mdpc_of(ds))
     assert 1.0 < med < 15.0
     # the same hands as the crop renderer: the same keypoints and a similar crop
     ref = sd.nyu_like(4, seed=0, split="test")
@@ -287,15 +301,15 @@ def test_nyu_folder_round_trips_to_a_depthset(nyu_root, tmp_path):
     np.testing.assert_allclose(ds.centre, ref.centre, atol=0.02)
     ratio = (ds.depth_mm > 0).sum((1, 2)) / (ref.depth_mm > 0).sum((1, 2))
     assert np.all((ratio > 0.8) & (ratio < 1.25))
-    _assert_same(ds, sd.nyu_from_folder(root, "test", cache_dir=tmp_path))  # cache hit
-    train = sd.nyu_from_folder(root, "train", n=1)
+    _assert_same(ds, mdata.nyu_from_folder(root, "test", cache_dir=tmp_path))  # cache hit
+    train = mdata.nyu_from_folder(root, "train", n=1)
     assert len(train) == 1 and train.subject.tolist() == [0]
 
 
 def test_nyu_test_subject_split_index():
-    assert sd.NYU_TEST_SUBJECT_SPLIT == 2440
-    np.testing.assert_array_equal(sd._even_subset(10, 4), [0, 3, 6, 9])
-    np.testing.assert_array_equal(sd._even_subset(3, None), [0, 1, 2])
+    assert mdata.NYU_TEST_SUBJECT_SPLIT == 2440
+    np.testing.assert_array_equal(mdata._even_subset(10, 4), [0, 3, 6, 9])
+    np.testing.assert_array_equal(mdata._even_subset(3, None), [0, 1, 2])
 
 
 @pytest.mark.parametrize("case", ["missing_root", "missing_split", "bad_mat"])
@@ -306,7 +320,7 @@ def test_bad_nyu_folder_is_one_line_data_error(tmp_path, case):
     if case == "bad_mat":
         (root / "test" / "joint_data.mat").write_bytes(b"garbage")
     with pytest.raises(DataError) as e:
-        sd.nyu_from_folder(root, "test" if case != "missing_split" else "train")
+        mdata.nyu_from_folder(root, "test" if case != "missing_split" else "train")
     msg = str(e.value)
     assert "\n" not in msg and str(root) in msg, msg
 
@@ -318,15 +332,14 @@ def test_subset_concat_and_argument_errors(sets):
     ds = sets["nyu"]
     sub = ds.subset(np.arange(3))
     assert len(sub) == 3
-    both = sd.concat([sub, ds.subset(slice(3, 5))])
+    both = dset.concat([sub, ds.subset(slice(3, 5))])
     assert len(both) == 5
     np.testing.assert_array_equal(both.keypoints, ds.keypoints[:5])
     with pytest.raises(ValueError, match="mixed sources"):
-        sd.concat([ds, sets["him"]])
+        dset.concat([ds, sets["him"]])
     with pytest.raises(ValueError, match="split"):
         sd.nyu_like(2, split="val")
     with pytest.raises(ValueError, match="bias_mm"):
         sd.him_like(2, bias_mm={"h": 1.0})
-    np.testing.assert_allclose(sd.floor_convention_K(np.eye(3))[:2, 2], 0.5)
     empty = sd.nyu_like(0)
     assert len(empty) == 0 and empty.depth.shape == (0, 128, 128)

@@ -8,8 +8,12 @@ Choices made here (not given by the thesis):
 
 * Units: depth images in **millimetres** (as stored by the sensors), 3D points in **metres** (camera frame,
   OpenCV pinhole: x right, y down, z forward), cube side in millimetres.
-* Pixels: pixel ``(row j, column i)`` covers ``[i, i+1) x [j, j+1)`` (as :mod:`hands.render.raycast`); a point
-  projects to ``(u, v) = (fx x / z + cx, fy y / z + cy)`` (plus skew) and falls into column ``floor(u)``.
+* Pixels: integer pixel centres, the one convention of the project (:mod:`hands.models.camera`,
+  :mod:`hands.render.raycast`, :mod:`hands.data.quadtree`): pixel ``(row j, column i)`` has its centre at
+  ``(u, v) = (i, j)`` and covers ``[i - 0.5, i + 0.5) x [j - 0.5, j + 0.5)``; a point projects to
+  ``(u, v) = (fx x / z + cx, fy y / z + cy)`` (plus skew) and falls into column ``floor(u + 0.5)``. The same
+  holds in the crop: crop pixel ``(0, 0)`` covers ``[-0.5, 0.5)^2``, and :attr:`CropTransform.K_crop` is the
+  (only) crop-intrinsics function: render with it and the image lands on the crop's pixels.
 * Re-centring keeps the image position of the first centre and moves it along its ray to the mean depth
   (``c1 = c0 * z_mean / z0``); the hand pixels are the valid pixels of the first window whose depth lies in the
   first cube (``|d - z0| <= 150 mm``). Without any hand pixel the first centre is kept.
@@ -22,9 +26,9 @@ The crop is an affine map of pixels plus an affine map of depth, so keypoints ar
 (:func:`keypoints_to_crop`: ``(u_crop px, v_crop px, z_norm)``) and back (:func:`crop_to_keypoints`).
 
 **Augmentation** (Section 4.3.2: "in-image-plane translation and rotation augmentations, as well as depth
-augmentations"): the magnitudes are not given by the thesis; the defaults of :func:`sample_augmentation` are ours.
-The normalised crop and its ``(u, v, z_norm)`` keypoints are transformed together; keypoints mapped back with the
-(unchanged) :class:`CropTransform` are the 3D points of the augmented image.
+augmentations"): the magnitudes are not given by the thesis; :func:`sample_augmentation` draws one
+:class:`Augmentation` with our default ranges (a paper applies it to its frames, e.g. rigidly in 3-D in
+:mod:`hands.papers.modelloss.batches`).
 
 **Sensor noise** (:func:`kinect_noise`): a documented simple Kinect v1 model (Khoshelham & Elberink, 2012):
 structured-light disparity ``d = f b / z`` is quantised in steps of 1/8 px, so the depth step grows as
@@ -134,7 +138,7 @@ def crop_transform(
     """The crop of a cube of side ``cube_mm`` centred at ``centre_m``, resized to ``size x size``.
 
     The window is centred on the projection ``(u_c, v_c)`` of the centre and spans ``fx * cube / z_c`` by
-    ``fy * cube / z_c`` pixels (the cube's front-to-back mid plane).
+    ``fy * cube / z_c`` pixels (the cube's front-to-back mid plane); its edges are the crop's outer pixel edges.
 
     Args:
         K: ``(3, 3)`` intrinsics, pixels.
@@ -155,16 +159,17 @@ def crop_transform(
     half_w = K[0, 0] * cube_mm / 2.0 / (c[2] * 1000.0)
     half_h = K[1, 1] * cube_mm / 2.0 / (c[2] * 1000.0)
     sx, sy = size / (2 * half_w), size / (2 * half_h)
-    affine = np.array([[sx, 0.0, -sx * (uc - half_w)], [0.0, sy, -sy * (vc - half_h)]])
+    # the window's left edge uc - half_w maps to the crop's left edge -0.5 (integer pixel centres)
+    affine = np.array([[sx, 0.0, -sx * (uc - half_w) - 0.5], [0.0, sy, -sy * (vc - half_h) - 0.5]])
     return CropTransform(affine, K, c.copy(), float(cube_mm), int(size))
 
 
 def _sample_nearest(depth: np.ndarray, transform: CropTransform) -> np.ndarray:
     """``(size, size)`` mm: the original pixel under each crop pixel centre, ``0`` outside the image."""
     inv = transform.inverse_affine
-    centres = np.arange(transform.size) + 0.5
-    cols = np.floor(inv[0, 0] * centres + inv[0, 2]).astype(np.int64)
-    rows = np.floor(inv[1, 1] * centres + inv[1, 2]).astype(np.int64)
+    centres = np.arange(transform.size, dtype=np.float64)  # crop pixel centres
+    cols = np.floor(inv[0, 0] * centres + inv[0, 2] + 0.5).astype(np.int64)  # the original pixel covering it
+    rows = np.floor(inv[1, 1] * centres + inv[1, 2] + 0.5).astype(np.int64)
     h, w = depth.shape
     ok = (rows[:, None] >= 0) & (rows[:, None] < h) & (cols[None] >= 0) & (cols[None] < w)
     out = depth[np.clip(rows, 0, h - 1)[:, None], np.clip(cols, 0, w - 1)[None]]
@@ -187,20 +192,6 @@ def normalize_depth(depth_mm: np.ndarray, centre_mm: float, cube_mm: float = CUB
     with np.errstate(invalid="ignore"):
         inside = _valid(depth) & (np.abs(depth - centre_mm) <= half)
     return np.where(inside, (depth - centre_mm) / half, BACKGROUND).astype(np.float32)
-
-
-def denormalize_depth(depth_norm: np.ndarray, transform: CropTransform) -> np.ndarray:
-    """Normalised crop depth back to millimetres, background (``>= 1``) -> ``0`` (input of the quadtree).
-
-    Args:
-        depth_norm: ``(size, size)`` normalised depth.
-        transform: the crop's :class:`CropTransform`.
-
-    Returns:
-        ``(size, size)`` float64 millimetres.
-    """
-    d = np.asarray(depth_norm, dtype=np.float64)
-    return np.where(d < BACKGROUND, transform.centre_mm + d * transform.cube_mm / 2.0, 0.0)
 
 
 def preprocess_depth(
@@ -230,11 +221,11 @@ def preprocess_depth(
     if recentre:
         z0 = first.centre_mm
         inv = first.inverse_affine
-        u0, v0 = inv[:, 2]
-        u1, v1 = inv[:, :2] @ [size, size] + inv[:, 2]
-        h, w = depth.shape
-        c0, c1 = max(int(np.floor(u0)), 0), min(int(np.ceil(u1)), w)
-        r0, r1 = max(int(np.floor(v0)), 0), min(int(np.ceil(v1)), h)
+        u0, v0 = inv[:, :2] @ [-0.5, -0.5] + inv[:, 2]  # the window's edges in the original image
+        u1, v1 = inv[:, :2] @ [size - 0.5, size - 0.5] + inv[:, 2]
+        h, w = depth.shape  # the pixels overlapping it (pixel c covers [c - 0.5, c + 0.5))
+        c0, c1 = max(int(np.floor(u0 + 0.5)), 0), min(int(np.ceil(u1 + 0.5)), w)
+        r0, r1 = max(int(np.floor(v0 + 0.5)), 0), min(int(np.ceil(v1 + 0.5)), h)
         window = depth[r0:r1, c0:c1]
         with np.errstate(invalid="ignore"):
             hand = window[_valid(window) & (np.abs(window - z0) <= cube_mm / 2.0)]
@@ -325,76 +316,6 @@ def sample_augmentation(
     tx, ty = g.uniform(-max_translation_px, max_translation_px, 2)
     dz = g.uniform(-max_depth_offset_mm, max_depth_offset_mm)
     return Augmentation(float(rot), (float(tx), float(ty)), float(dz))
-
-
-def augment_crop(
-    depth_norm: np.ndarray, uvz: np.ndarray, aug: Augmentation, cube_mm: float = CUBE_MM
-) -> tuple[np.ndarray, np.ndarray]:
-    """Apply one :class:`Augmentation` to a normalised crop and its keypoints, consistently.
-
-    A keypoint moves as ``q = R (k - c) + c + t`` with ``c`` the crop centre; each output pixel takes the input
-    pixel under ``R^T (p - c - t) + c`` (nearest neighbour; outside the crop -> background ``1``). The depth
-    offset is added to the hand pixels (``< 1``), which are clipped to ``[-1, 1]``, and to the keypoints'
-    ``z_norm`` (not clipped).
-
-    Args:
-        depth_norm: ``(S, S)`` normalised depth crop (background ``1``).
-        uvz: ``(K, 3)`` keypoints as ``(u px, v px, z_norm)`` in the crop.
-        aug: the augmentation.
-        cube_mm: cube side used for the normalisation, millimetres.
-
-    Returns:
-        ``(depth (S, S) float32, uvz (K, 3) float64)``.
-    """
-    d = np.asarray(depth_norm, dtype=np.float64)
-    if d.ndim != 2:
-        raise ValueError(f"depth_norm must have shape (S, S), got {d.shape}")
-    kp = np.asarray(uvz, dtype=np.float64)
-    if kp.ndim != 2 or kp.shape[1] != 3:
-        raise ValueError(f"uvz must have shape (K, 3), got {kp.shape}")
-    h, w = d.shape
-    c = np.array([w / 2.0, h / 2.0])
-    t = np.asarray(aug.translation_px, dtype=np.float64)
-    cos, sin = np.cos(aug.rotation_rad), np.sin(aug.rotation_rad)
-    R = np.array([[cos, -sin], [sin, cos]])
-    dz = aug.depth_offset_mm / (cube_mm / 2.0)
-
-    ys, xs = np.mgrid[0:h, 0:w] + 0.5
-    src = (np.stack([xs, ys], axis=-1) - c - t) @ R + c  # R^T (p - c - t) + c for each row vector
-    cols, rows = np.floor(src[..., 0]).astype(np.int64), np.floor(src[..., 1]).astype(np.int64)
-    ok = (cols >= 0) & (cols < w) & (rows >= 0) & (rows < h)
-    out = np.where(ok, d[np.clip(rows, 0, h - 1), np.clip(cols, 0, w - 1)], BACKGROUND)
-    hand = out < BACKGROUND
-    out = np.where(hand, np.clip(out + dz, -1.0, 1.0), BACKGROUND)
-
-    new = kp.copy()
-    new[:, :2] = (kp[:, :2] - c) @ R.T + c + t
-    new[:, 2] += dz
-    return out.astype(np.float32), new
-
-
-def random_augment(
-    depth_norm: np.ndarray,
-    uvz: np.ndarray,
-    rng: int | np.random.Generator,
-    cube_mm: float = CUBE_MM,
-    **ranges: float,
-) -> tuple[np.ndarray, np.ndarray, Augmentation]:
-    """:func:`sample_augmentation` then :func:`augment_crop`.
-
-    Args:
-        depth_norm: ``(S, S)`` normalised depth crop.
-        uvz: ``(K, 3)`` crop keypoints.
-        rng: seed or numpy Generator.
-        cube_mm: cube side, millimetres.
-        **ranges: ``max_rotation_deg``, ``max_translation_px``, ``max_depth_offset_mm``.
-
-    Returns:
-        ``(depth (S, S), uvz (K, 3), the Augmentation)``.
-    """
-    aug = sample_augmentation(rng, **ranges)
-    out, kp = augment_crop(depth_norm, uvz, aug, cube_mm)
-    return out, kp, aug
 
 
 # --------------------------------------------------------------------------------------------------------------
@@ -520,7 +441,8 @@ def lift_annotations(depth_mm: np.ndarray, uv: np.ndarray, visible: np.ndarray, 
 
     Args:
         depth_mm: ``(H, W)`` depth, millimetres.
-        uv: ``(K, 2)`` annotated pixel positions ``(u, v)``, pixels (the pixel is ``(floor(v), floor(u))``).
+        uv: ``(K, 2)`` annotated pixel positions ``(u, v)``, pixels (integer centres: the pixel read is
+            ``(floor(v + 0.5), floor(u + 0.5))``).
         visible: ``(K,)`` bool, False for annotations marked occluded.
         K: ``(3, 3)`` intrinsics, pixels.
 
@@ -535,7 +457,7 @@ def lift_annotations(depth_mm: np.ndarray, uv: np.ndarray, visible: np.ndarray, 
         raise ValueError(f"uv must be (K, 2) and visible (K,), got {uv.shape} and {visible.shape}")
     rays = np.concatenate([uv, np.ones((uv.shape[0], 1))], axis=1) @ np.linalg.inv(K).T  # z = 1
     h, w = depth.shape
-    cols, rows = np.floor(uv[:, 0]).astype(np.int64), np.floor(uv[:, 1]).astype(np.int64)
+    cols, rows = np.floor(uv[:, 0] + 0.5).astype(np.int64), np.floor(uv[:, 1] + 0.5).astype(np.int64)
     inside = (cols >= 0) & (cols < w) & (rows >= 0) & (rows < h)
     z = np.where(inside, depth[np.clip(rows, 0, h - 1), np.clip(cols, 0, w - 1)], 0.0)
     is_3d = visible & inside & _valid(z)

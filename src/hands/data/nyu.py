@@ -117,6 +117,37 @@ def nyu_to_keypoints21(joints36: np.ndarray) -> np.ndarray:
     return np.einsum("kj,...jc->...kc", NYU_TO_21, j)
 
 
+def keypoints21_to_nyu36(keypoints: np.ndarray, palm_half_width_m: float = 0.02) -> np.ndarray:
+    """36 NYU points whose All-21 mapping (:data:`hands.data.nyu.NYU_TO_21`) gives back ``keypoints``.
+
+    The finger joints are copied, the segment ends ``KNU1_A`` / ``KNU2_A`` are put on the next joint,
+    ``PALM_1`` / ``PALM_2`` at ``palm_half_width_m`` either side of the wrist along the pinky -> index MCP
+    direction, ``PALM_3 .. PALM_6`` on the middle of the palm (wrist to middle MCP). For fixtures only.
+
+    Args:
+        keypoints: ``(N, 21, 3)`` metres.
+        palm_half_width_m: half the distance of the two wrist-side points, metres.
+
+    Returns:
+        ``(N, 36, 3)`` metres.
+    """
+    kp = np.asarray(keypoints, dtype=np.float64)
+    if kp.ndim != 3 or kp.shape[1:] != (21, 3):
+        raise ValueError(f"keypoints must have shape (N, 21, 3), got {kp.shape}")
+    j = np.zeros((kp.shape[0], 36, 3))
+    for k, first in enumerate((24, 18, 12, 6, 0)):  # thumb, index, middle, ring, pinky blocks of NYU
+        base, mid, dist, tip = (kp[:, 1 + 4 * k + m] for m in range(4))
+        j[:, first + 0], j[:, first + 1] = tip, dist  # KNU3_A, KNU3_B
+        j[:, first + 2], j[:, first + 3] = dist, mid  # KNU2_A, KNU2_B
+        j[:, first + 4], j[:, first + 5] = mid, base  # KNU1_A, KNU1_B
+    side = kp[:, 5] - kp[:, 17]
+    side = side / np.linalg.norm(side, axis=-1, keepdims=True)
+    j[:, 30] = kp[:, 0] - palm_half_width_m * side
+    j[:, 31] = kp[:, 0] + palm_half_width_m * side
+    j[:, 32:36] = (0.5 * (kp[:, 0] + kp[:, 9]))[:, None]
+    return j
+
+
 def nyu_xyz_to_camera(xyz_mm: np.ndarray) -> np.ndarray:
     """NYU ``joint_xyz`` (mm, y up) to the project's camera frame (metres, y down)."""
     p = np.asarray(xyz_mm, dtype=np.float64) / 1000.0

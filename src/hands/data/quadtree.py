@@ -8,9 +8,11 @@ dissimilarity term ``E_dissim`` (Eq. 4.4 - 4.6).
 
 Conventions and rules (decided here, the thesis does not spell them out):
 
-* **Pixels.** Pixel ``(row j, column i)`` covers the continuous square ``[i, i+1) x [j, j+1)`` (the convention of
-  :mod:`hands.render.raycast`): a cell covering columns ``x0 .. x0+s-1`` and rows ``y0 .. y0+s-1`` has centre
-  ``(x0 + s/2, y0 + s/2)`` px and ``sigma = s/2`` px. Centres are ``(x, y)`` = ``(column, row)``.
+* **Pixels.** Integer pixel centres, as everywhere in the project (:mod:`hands.models.camera`,
+  :mod:`hands.render.raycast`): pixel ``(row j, column i)`` has its centre at ``(x, y) = (i, j)`` and covers
+  ``[i - 0.5, i + 0.5) x [j - 0.5, j + 0.5)``. A cell covering columns ``x0 .. x0+s-1`` and rows
+  ``y0 .. y0+s-1`` has centre ``(x0 + (s-1)/2, y0 + (s-1)/2)`` px (a single pixel: its own centre) and
+  ``sigma = s/2`` px. Centres are ``(x, y)`` = ``(column, row)``.
 * **Valid pixels.** A pixel is valid when its depth is finite and ``> 0``; ``0`` (or NaN) is background.
 * **Split rule.** A cell is a leaf when it is *homogeneous*: all of its pixels are valid and
   ``max - min < threshold_mm`` (strictly below). Cells that mix foreground and background are split
@@ -205,7 +207,7 @@ def quadtree_gaussians(depth_mm: Any, threshold_mm: float = THRESHOLD_MM, min_si
         >>> d = np.zeros((8, 8)); d[:4, 4:] = 500.0
         >>> g = quadtree_gaussians(d)
         >>> g.centres.tolist(), g.sigmas.tolist(), g.depths.tolist()
-        ([[6.0, 2.0]], [2.0], [500.0])
+        ([[5.5, 1.5]], [2.0], [500.0])
     """
     _check_args(threshold_mm, min_size)
     depth = _as_numpy(depth_mm)
@@ -213,7 +215,7 @@ def quadtree_gaussians(depth_mm: Any, threshold_mm: float = THRESHOLD_MM, min_si
         raise ValueError(f"depth_mm must have shape (H, W), got {depth.shape}")
     _, xs, ys, sides, zs = _quadtree_cells(depth[None], threshold_mm, min_size)
     half = sides / 2.0
-    return ImageGaussians(np.stack([xs + half, ys + half], axis=1), half, zs)
+    return ImageGaussians(np.stack([xs + half - 0.5, ys + half - 0.5], axis=1), half, zs)
 
 
 def quadtree_gaussians_batch(
@@ -252,8 +254,8 @@ def quadtree_gaussians_batch(
     sigmas = np.ones((b, n_max), dtype=np.float32)
     depths = np.zeros((b, n_max), dtype=np.float32)
     mask = np.zeros((b, n_max), dtype=bool)
-    centres[f, r, 0] = xs[keep] + half
-    centres[f, r, 1] = ys[keep] + half
+    centres[f, r, 0] = xs[keep] + half - 0.5
+    centres[f, r, 1] = ys[keep] + half - 0.5
     sigmas[f, r] = half
     depths[f, r] = zs[keep]
     mask[f, r] = True
@@ -289,7 +291,7 @@ def quadtree_gaussians_reference(
         if (vals.size == s * s and vals.max() - vals.min() < threshold_mm) or (
             s == min_size and vals.size >= 0.5 * s * s
         ):
-            cells.append((x0 + s / 2, y0 + s / 2, s / 2, float(vals.mean())))
+            cells.append((x0 + (s - 1) / 2, y0 + (s - 1) / 2, s / 2, float(vals.mean())))
         elif s > min_size:
             h = s // 2
             for dy, dx in ((0, 0), (0, h), (h, 0), (h, h)):

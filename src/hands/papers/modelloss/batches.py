@@ -1,15 +1,14 @@
-"""Data of the chapter-4 paper (``modelloss``): its datasets and the mixed, augmented training batches.
+"""Training and evaluation batches of the chapter-4 paper (``modelloss``): mixing, augmentation, image Gaussians.
 
-:func:`load_data` builds the training sources (NYU-like or HIM-like, plus HANDID-like / HIM-like as the
-``data`` config asks), the NYU-like test set (or the real NYU test split with ``--data``) and the HIM-like
-test set. :class:`MixedBatches` draws training batches that mix the sources in the thesis ratios
-(Sec. 4.3.2 / 4.3.5: NYU : HANDID = 3 : 1, NYU : HIM : HANDID = 3 : 3 : 2, HIM alone for the cross-benchmark
-of Fig. 4.8), augments them (Sec. 4.3.2: in-plane rotation and translation, depth offset) and adds the
-quadtree image Gaussians of the augmented depth (Sec. 4.2.2). Batch ``i`` is a pure function of
-``(seed, i)``, whatever the number of DataLoader workers.
+:class:`MixedBatches` draws training batches that mix the sources of
+:class:`~hands.papers.modelloss.data.ModellossData` in the thesis ratios (Sec. 4.3.2 / 4.3.5: NYU : HANDID =
+3 : 1, NYU : HIM : HANDID = 3 : 3 : 2, HIM alone for the cross-benchmark of Fig. 4.8), augments them (Sec. 4.3.2:
+in-plane rotation and translation, depth offset) and adds the quadtree image Gaussians of the augmented depth
+(Sec. 4.2.2). Batch ``i`` is a pure function of ``(seed, i)``, whatever the number of DataLoader workers. The
+frames' uint16 depth is converted to float32 here, per batch.
 
 Batch dict (torch tensors; B frames, N = ``n_image_gaussians``; pixel conventions as in
-:mod:`hands.data.synthetic_depth`: pixel centres at integer coordinates, for ``K`` and ``img_mu`` alike):
+:mod:`hands.papers.modelloss.depthset`: pixel centres at integer coordinates, for ``K`` and ``img_mu`` alike):
 
 * ``depth (B, 1, 128, 128)`` float32 normalised depth in ``[-1, 1]`` (background 1);
 * ``depth_mm (B, 128, 128)`` float32 mm (0 = background); ``K (B, 3, 3)`` float32 crop intrinsics;
@@ -28,48 +27,36 @@ with the same bone lengths (the model-based loss fits bone lengths): the in-plan
 about the viewing ray of the cube centre and the translation is the small camera pan / tilt that moves the
 cube centre's image by ``(tx, ty)`` px (:func:`augmentation_rotation`). Both rotate about the camera centre,
 so the new depth image is an exact re-projection of the old one (homography ``K R^T K^-1``, nearest neighbour,
-depths recomputed) and the labels are ``R X``. A 2-D rotation of the crop about its centre
-(:func:`hands.data.depth.augment_crop`) is not rigid in 3-D when the crop lies off the optical axis: it
-changes bone lengths by up to ~30 % at 180 deg. The depth offset ``dz`` moves the cube centre by ``-dz`` along
-its ray: the normalised depth shifts by ``dz / (cube / 2)`` while the metric hand is unchanged.
+depths recomputed) and the labels are ``R X``. (A 2-D rotation of the crop about its centre is not rigid in
+3-D when the crop lies off the optical axis: it changes bone lengths by up to ~30 % at 180 deg.) The depth
+offset ``dz`` moves the cube centre by ``-dz`` along its ray: the normalised depth shifts by ``dz / (cube / 2)``
+while the metric hand is unchanged.
 """
 
 from __future__ import annotations
 
 import functools
-import hashlib
 from collections.abc import Iterator, Mapping, Sequence
-from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
 from hands.data.depth import BACKGROUND, CUBE_MM, Augmentation, normalize_depth, sample_augmentation
+from hands.data.nyu import LAB_6
 from hands.data.quadtree import quadtree_gaussians_batch
-from hands.data.synthetic_depth import (
-    LAB_6,
-    SOURCES,
-    DepthSet,
-    handid_like,
-    him_like,
-    nyu_from_folder,
-    nyu_like,
-)
-from hands.errors import HandsError
+from hands.papers.modelloss.data import ModellossData
+from hands.papers.modelloss.depthset import SOURCES, DepthSet
 
 __all__ = [
     "DEFAULT_AUGMENTATION",
     "SOURCE_ID",
     "MixedBatches",
-    "ModellossData",
     "augment_frame",
     "augmentation_ranges",
     "augmentation_rotation",
     "batch_composition",
     "eval_batches",
-    "load_data",
     "make_batch",
     "mixed_batches",
     "mixing_weights",
@@ -81,87 +68,6 @@ DEFAULT_AUGMENTATION = {"max_rotation_deg": 45.0, "max_translation_px": 8.0, "ma
 _AUG_KEYS = {"aug_rotation_deg": "max_rotation_deg", "aug_translation_px": "max_translation_px",
              "aug_depth_mm": "max_depth_offset_mm"}  # fmt: skip
 _LAB6_MASK = np.isin(np.arange(21), LAB_6)
-
-
-@dataclass
-class ModellossData:
-    """The datasets of one ``data`` configuration.
-
-    Attributes:
-        train: source name (``"nyu"``, ``"handid"``, ``"him"``) -> training frames.
-        test: NYU(-like) test frames (subjects 1 and 2).
-        him_test: HIM-like test frames (MDPC evaluation).
-    """
-
-    train: dict[str, DepthSet]
-    test: DepthSet
-    him_test: DepthSet
-
-    @property
-    def fingerprint(self) -> str:
-        """16-hex-digit hash of the fingerprints of every set (log it with each run)."""
-        parts = [f"{k}={v.fingerprint}" for k, v in sorted(self.train.items())]
-        parts += [f"test={self.test.fingerprint}", f"him_test={self.him_test.fingerprint}"]
-        return hashlib.sha256(";".join(parts).encode()).hexdigest()[:16]
-
-
-def _cfg(data_cfg: Mapping[str, Any], key: str, kind: type) -> Any:
-    if key not in data_cfg:
-        raise HandsError(f"data.{key}: missing from the data configuration")
-    value = data_cfg[key]
-    if kind is int and (isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0):
-        raise HandsError(f"data.{key}: expected an integer >= 0, got {value!r}")
-    if kind is bool and not isinstance(value, bool):
-        raise HandsError(f"data.{key}: expected true or false, got {value!r}")
-    return value
-
-
-def load_data(
-    data_cfg: Mapping[str, Any],
-    hand_model: str = "builtin",
-    cache_dir: str | Path | None = None,
-    data_dir: str | Path | None = None,
-) -> ModellossData:
-    """Build (or read from the cache) the datasets of a ``data`` configuration.
-
-    Args:
-        data_cfg: the ``data`` section (:data:`hands.papers.modelloss.config.DATA` keys).
-        hand_model: hand model source used to render the synthetic frames.
-        cache_dir: cache folder (None: no cache).
-        data_dir: the real NYU dataset folder (``--data``): NYU training and test frames come from it
-            (``n_train`` / ``n_test`` frames evenly spaced over each split); HANDID- and HIM-like data stay
-            synthetic.
-
-    Returns:
-        :class:`ModellossData`.
-
-    Raises:
-        HandsError: a bad configuration value; DataError: a bad NYU folder.
-    """
-    train_set = data_cfg.get("train_set", "nyu")
-    if train_set not in ("nyu", "him"):
-        raise HandsError(f"data.train_set: expected 'nyu' or 'him', got {train_set!r}")
-    seed = _cfg(data_cfg, "seed", int)
-    noise = _cfg(data_cfg, "noise", bool)
-    common = {"seed": seed, "noise": noise, "hand_model": hand_model, "cache_dir": cache_dir}
-    train: dict[str, DepthSet] = {}
-    if train_set == "nyu":
-        n_train = _cfg(data_cfg, "n_train", int)
-        if data_dir is not None:
-            train["nyu"] = nyu_from_folder(data_dir, "train", n=n_train, cache_dir=cache_dir)
-        else:
-            train["nyu"] = nyu_like(n_train, split="train", **common)
-    if _cfg(data_cfg, "handid", bool):
-        train["handid"] = handid_like(_cfg(data_cfg, "n_handid", int), **common)
-    if train_set == "him" or _cfg(data_cfg, "him", bool):
-        train["him"] = him_like(_cfg(data_cfg, "n_him", int), split="train", **common)
-    n_test = _cfg(data_cfg, "n_test", int)
-    if data_dir is not None:
-        test = nyu_from_folder(data_dir, "test", n=n_test, cache_dir=cache_dir)
-    else:
-        test = nyu_like(n_test, split="test", **common)
-    him_test = him_like(_cfg(data_cfg, "n_him_test", int), split="test", **common)
-    return ModellossData({k: v for k, v in train.items() if len(v)}, test, him_test)
 
 
 def augmentation_ranges(data_cfg: Mapping[str, Any]) -> dict[str, float]:
@@ -343,9 +249,11 @@ def make_batch(
     cols: dict[str, list] = {k: [] for k in ("depth", "depth_mm", "K", "centre", "keypoints", "label3d", "label2d",
                                              "rays", "source", "subject", "index", "keypoints_true")}  # fmt: skip
     for b, (ds, i) in enumerate(frames):
-        depth, depth_mm, centre, kp, rays = ds.depth[i], ds.depth_mm[i], ds.centre[i], ds.keypoints[i], ds.rays[i]
+        depth_mm, centre, kp, rays = ds.depth_mm_at(i), ds.centre[i], ds.keypoints[i], ds.rays[i]
         if augmentations is not None:
             depth, depth_mm, centre, kp, rays = augment_frame(depth_mm, ds.K[i], centre, kp, rays, augmentations[b])
+        else:
+            depth = normalize_depth(depth_mm, float(centre[2]) * 1000.0, CUBE_MM)
         l3, l2 = ds.label3d[i].copy(), ds.label2d[i].copy()
         if supervision == "lab6" and ds.source != "handid":
             l3 &= _LAB6_MASK
@@ -357,7 +265,6 @@ def make_batch(
             cols[key].append(val)
     depth_mm = np.stack(cols["depth_mm"]).astype(np.float32)
     g = quadtree_gaussians_batch(depth_mm, n_image_gaussians, quadtree_threshold_mm)
-    mu = np.where(g.mask[..., None], g.centres - 0.5, 0.0)  # quadtree: pixel i covers [i, i+1) -> centres at i
 
     def f32(key: str) -> torch.Tensor:
         return torch.as_tensor(np.stack(cols[key]).astype(np.float32))
@@ -374,7 +281,7 @@ def make_batch(
         "source": torch.as_tensor(np.array(cols["source"], dtype=np.int64)),
         "subject": torch.as_tensor(np.array(cols["subject"], dtype=np.int64)),
         "index": torch.as_tensor(np.array(cols["index"], dtype=np.int64)),
-        "img_mu": torch.as_tensor(mu.astype(np.float32)),
+        "img_mu": torch.as_tensor(g.centres),
         "img_sigma": torch.as_tensor(g.sigmas),
         "img_depth": torch.as_tensor(g.depths),
         "img_mask": torch.as_tensor(g.mask),

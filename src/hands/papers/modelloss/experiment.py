@@ -21,7 +21,7 @@ from hands.papers.modelloss import evaluate as ev
 def _predict(module, depthset, batch_size: int) -> tuple[np.ndarray, np.ndarray | None]:
     import torch
 
-    from hands.data.modelloss_data import eval_batches
+    from hands.papers.modelloss.batches import eval_batches
 
     keypoints, lengths = [], []
     module.eval()
@@ -38,9 +38,10 @@ def run_row(config: dict[str, Any], context) -> dict[str, float]:
     import torch
     from torch.utils.data import DataLoader
 
-    from hands.data.modelloss_data import load_data, mixed_batches
-    from hands.data.synthetic_depth import point_clouds
     from hands.models import load_hand_model
+    from hands.papers.modelloss.batches import mixed_batches
+    from hands.papers.modelloss.data import load_data
+    from hands.papers.modelloss.depthset import point_clouds
 
     data = load_data(config["data"], context.hand_model, context.cache_dir, context.data_dir)
     test, him = data.test, data.him_test

@@ -29,7 +29,7 @@ Supervision (``model.supervision``): ``"lab6"`` uses the batch's labels on the w
 Optimisation: Adam with ``train.lr``. The thesis fine-tuned an ImageNet-pretrained ResNet-18 with 1e-5; this
 encoder is trained from scratch, for which 1e-3 (the default of ``config.TRAIN``) is the usual Adam rate.
 
-The batch contract (``hands.data.modelloss_data``): ``depth (B, 1, 128, 128)`` in [-1, 1], ``K (B, 3, 3)`` crop
+The batch contract (``hands.papers.modelloss.batches``): ``depth (B, 1, 128, 128)`` in [-1, 1], ``K (B, 3, 3)`` crop
 intrinsics, ``centre (B, 3)`` m, ``keypoints (B, 21, 3)`` m, ``label3d``/``label2d (B, 21)`` bool,
 ``rays (B, 21, 3)``, ``img_mu (B, N, 2)`` px, ``img_sigma (B, N)`` px, ``img_depth (B, N)`` mm,
 ``img_mask (B, N)`` bool, optionally ``img_self_sim (B,)`` (the denominator of Eq. 4.6,

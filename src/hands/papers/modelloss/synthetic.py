@@ -4,39 +4,22 @@ The thesis trains on NYU (one subject; test set: two subjects), HANDID (7 subjec
 annotated as pixels, occluded ones 2-D only, appendix A.2) and HIM (many subjects and views, 3-D labels with a
 systematic, pose-dependent error). None of them can be shipped, so this module renders look-alikes from the
 **mesh** of a MANO-format hand model (:func:`hands.models.load_hand_model`) at poses of the chapter-4 skeleton
-(:meth:`hands.models.skeleton.Skeleton.to_mano_pose`): model (skeleton + Sum of Gaussians) and data (a mesh
-surface with sensor noise) differ as they do in reality. The real NYU format is read by
-:func:`nyu_from_folder` into the same :class:`DepthSet`.
+(:meth:`hands.models.skeleton.Skeleton.to_mano_pose`, poses from :mod:`hands.papers.modelloss.poses`): model
+(skeleton + Sum of Gaussians) and data (a mesh surface with sensor noise) differ as they do in reality. The
+frames are :class:`~hands.papers.modelloss.depthset.DepthSet` (conventions there); the real NYU format is read
+by :func:`hands.papers.modelloss.data.nyu_from_folder` into the same container.
 
 Every frame is **pre-processed the thesis way** (Section 4.3.2, :mod:`hands.data.depth`): a 300 mm cube centred
 on the hand (mean of the labelled 3-D keypoints), re-centred at the mean depth of the hand pixels inside it,
 128 x 128 pixels, depth inside the cube scaled to ``[-1, 1]`` (background 1). Synthetic frames are rendered
-straight into that crop (its intrinsics), not into a 640 x 480 frame first; the re-centring depth comes from
-a 32 x 32 vertex z-buffer of the first cube's crop.
-
-Conventions (read these before using the arrays):
-
-* **Pixels**: ``K`` follows :mod:`hands.models.camera` / :mod:`hands.render` (OpenCV): the centre of pixel
-  ``(row r, column c)`` is at ``(u, v) = (c, r)``, so ``hands.models.camera.project(X, K)`` gives the pixel a
-  point falls on (``round``) and ``depth_to_points(depth_mm / 1000, K)`` is the frame's point cloud
-  (:func:`point_clouds`). :mod:`hands.data.depth` and :mod:`hands.data.quadtree` use "pixel ``i`` covers
-  ``[i, i + 1)``" instead: their crop intrinsics are ``K`` with ``cx, cy`` larger by 0.5
-  (:func:`floor_convention_K`), their Gaussian centres are larger by 0.5.
-* ``depth_mm`` is zero outside the cube (exactly the pixels where ``depth == 1``) and is stored to 0.1 mm.
-* Labels: ``keypoints`` are the **labels** (what a method is trained on), ``keypoints_true`` the joints of the
-  rendered mesh. ``label3d[i, j]``: a 3-D label; ``label2d[i, j]``: a 2-D-only label, whose ray (unit vector from
-  the camera centre through the annotated pixel, the ``J_bar`` of Eq. 4.10) is ``rays[i, j]`` and whose
-  ``keypoints[i, j]`` is only a placeholder on that ray at the cube-centre depth. Unlabelled keypoints have
-  both flags False and the cube centre as placeholder. ``rays`` holds the unit ray of every keypoint's label
-  (unlabelled: the ray through the cube centre).
-* Subjects: 0 = the NYU(-like) training subject, 1 and 2 = the two test subjects, 3.. = HANDID subjects,
-  100.. = HIM subjects.
-* ``bone_lengths`` are those of ``keypoints_true`` (metres, bone ``k`` ends at keypoint ``k + 1``).
+straight into that crop (its intrinsics :attr:`hands.data.depth.CropTransform.K_crop`, integer pixel centres like
+the ray caster), not into a 640 x 480 frame first; the re-centring depth comes from a 32 x 32 vertex z-buffer of
+the first cube's crop. Depth is generated on the 0.1 mm grid it is stored on.
 
 Determinism and cache: a generator's output is a pure function of (:data:`GENERATOR_VERSION`, its arguments,
-the hand model's id, the seed); :func:`fingerprint` hashes them, and with ``cache_dir`` the set is stored as
-``cache_dir/<fingerprint>.npz`` (written to a temporary file and renamed, so a killed process never leaves a
-half file; an unreadable or inconsistent file is regenerated).
+the hand model's id, the seed); :func:`hands.data.cache.fingerprint` hashes them, and with ``cache_dir`` the set
+is stored as ``cache_dir/<fingerprint>.npz`` (:func:`hands.data.cache.cached`: atomic, a damaged file is
+regenerated) and kept in memory for the other rows of the invocation.
 
 The HIM-like annotation error (Section 4.3.2, Fig. 4.6: "the 2D projection of the keypoints into the image
 plane looks plausible [but] the 3D keypoint locations do not match"; "a systematic pose-dependent error in
@@ -54,49 +37,33 @@ MANO-format model are surface vertices.
 from __future__ import annotations
 
 import functools
-import hashlib
-import json
-import os
-import tempfile
-from collections.abc import Sequence
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from hands.data import _poses
-from hands.data.depth import CROP_SIZE, CUBE_MM, crop_transform, kinect_noise, lift_annotations, normalize_depth
-from hands.errors import DataError
+from hands.data.cache import cached
+from hands.data.cache import fingerprint as _fingerprint
+from hands.data.depth import CROP_SIZE, CUBE_MM, crop_transform, kinect_noise, lift_annotations
+from hands.data.nyu import LAB_6, keypoints21_to_nyu36
+from hands.papers.modelloss import poses as _poses
+from hands.papers.modelloss.depthset import ARRAYS, DEPTH_STEP_MM, DepthSet, quantize_dmm
 
 __all__ = [
-    "DepthSet",
     "GENERATOR_VERSION",
     "HIM_BIAS_MM",
-    "LAB_6",
-    "SOURCES",
-    "concat",
     "fingerprint",
-    "floor_convention_K",
     "handid_like",
     "him_bias_mm",
     "him_like",
-    "keypoints21_to_nyu36",
-    "load_depthset",
-    "mdpc_of",
-    "normalize_batch",
     "nyu_format_frames",
-    "nyu_from_folder",
     "nyu_like",
-    "point_clouds",
-    "save_depthset",
 ]
 
 # Bump when the output of any generator changes (it is part of every fingerprint, so caches are rebuilt).
-GENERATOR_VERSION = "synthetic-depth-1"
-SOURCES = ("nyu", "handid", "him")  # index = the batch's ``source`` id
-LAB_6 = (0, 4, 8, 12, 16, 20)  # wrist + 5 fingertips (as hands.data.nyu.LAB_6)
-DEPTH_STEP_MM = 0.1  # depth_mm is stored (and generated) on this grid
+# 2: one pixel convention (integer centres) in the crop and the annotations; depth held as uint16.
+GENERATOR_VERSION = "synthetic-depth-2"
 
 NYU_K = (588.03, 587.07, 320.0, 240.0)  # hands.data.nyu intrinsics (fx, fy, cx, cy), 640 x 480
 # Intel RealSense SR300 depth camera (HANDID and HIM / BigHand2.2M were captured with it), 640 x 480; typical
@@ -116,91 +83,14 @@ SR300_NOISE = {"sigma_mm": 1.5, "edge_drop_prob": 0.3, "disparity_step_px": 0.0}
 # HIM-like bias (mm): h_dorsal (n . v), h_flex per radian of proximal flexion, constant h_0; see the docstring.
 HIM_BIAS_MM = {"h_dorsal": 30.0, "h_flex": 10.0, "h_0": 10.0}
 
-_ARRAYS = ("K", "centre", "keypoints", "keypoints_true", "label3d", "label2d", "rays", "subject", "bone_lengths",
-           "betas")  # fmt: skip
+
+def fingerprint(generator: str, **params: Any) -> str:
+    """:func:`hands.data.cache.fingerprint` of a generator of this module (at :data:`GENERATOR_VERSION`)."""
+    return _fingerprint(generator, GENERATOR_VERSION, **params)
 
 
-@dataclass
-class DepthSet:
-    """``N`` pre-processed depth frames with labels (numpy arrays; see the module docstring for conventions).
-
-    Attributes:
-        depth: ``(N, 128, 128)`` float32 normalised depth in ``[-1, 1]``, background ``1``.
-        depth_mm: ``(N, 128, 128)`` float32 depth, millimetres, ``0`` = background / outside the cube.
-        K: ``(N, 3, 3)`` float64 crop intrinsics, pixels (pixel centres at integer coordinates).
-        centre: ``(N, 3)`` float64 cube centre (normalised depth 0), camera frame, metres.
-        keypoints: ``(N, 21, 3)`` float64 labels, metres (HIM-like: biased).
-        keypoints_true: ``(N, 21, 3)`` float64 true keypoints, metres.
-        label3d: ``(N, 21)`` bool, 3-D label available.
-        label2d: ``(N, 21)`` bool, only a 2-D label (the ray ``rays``) available.
-        rays: ``(N, 21, 3)`` float64 unit viewing rays of the labels.
-        subject: ``(N,)`` int64 subject id.
-        bone_lengths: ``(N, 20)`` float64 true bone lengths, metres.
-        betas: ``(N, 10)`` float64 shape parameters of the rendered hand (NaN for real data).
-        source: ``"nyu"``, ``"handid"`` or ``"him"``.
-        fingerprint: hash of everything the data depends on.
-    """
-
-    depth: np.ndarray
-    depth_mm: np.ndarray
-    K: np.ndarray
-    centre: np.ndarray
-    keypoints: np.ndarray
-    keypoints_true: np.ndarray
-    label3d: np.ndarray
-    label2d: np.ndarray
-    rays: np.ndarray
-    subject: np.ndarray
-    bone_lengths: np.ndarray
-    betas: np.ndarray
-    source: str
-    fingerprint: str
-
-    def __len__(self) -> int:
-        return int(self.depth.shape[0])
-
-    def subset(self, index: Any) -> DepthSet:
-        """The frames ``index`` (slice, int array or bool mask) as a new :class:`DepthSet` (same fingerprint + tag)."""
-        arrays = {f.name: getattr(self, f.name)[index] for f in fields(self) if f.name not in ("source", "fingerprint")}
-        return DepthSet(**arrays, source=self.source, fingerprint=self.fingerprint + "[subset]")
-
-    def check(self) -> None:
-        """Raise ValueError if the arrays are inconsistent (shapes, dtypes)."""
-        n = len(self)
-        s = self.depth.shape[1:]
-        expected = {
-            "depth": (n, *s), "depth_mm": (n, *s), "K": (n, 3, 3), "centre": (n, 3), "keypoints": (n, 21, 3),
-            "keypoints_true": (n, 21, 3), "label3d": (n, 21), "label2d": (n, 21), "rays": (n, 21, 3),
-            "subject": (n,), "bone_lengths": (n, 20), "betas": (n, 10),
-        }  # fmt: skip
-        for name, shape in expected.items():
-            a = getattr(self, name)
-            if not isinstance(a, np.ndarray) or a.shape != shape:
-                raise ValueError(f"DepthSet.{name}: expected shape {shape}, got {getattr(a, 'shape', type(a))}")
-        if np.any(self.label3d & self.label2d):
-            raise ValueError("DepthSet: a keypoint is labelled both 3-D and 2-D-only")
-        if self.source not in SOURCES:
-            raise ValueError(f"DepthSet.source must be one of {SOURCES}, got {self.source!r}")
-
-
-# --------------------------------------------------------------------------------------------------------------
-# Small helpers (public ones are used by the batch pipeline and the evaluation)
-# --------------------------------------------------------------------------------------------------------------
-
-
-def floor_convention_K(K: np.ndarray) -> np.ndarray:
-    """``K`` of the "pixel ``i`` covers ``[i, i+1)``" convention (:mod:`hands.data.depth`, quadtree): ``c + 0.5``.
-
-    Args:
-        K: ``(..., 3, 3)`` intrinsics with pixel centres at integer coordinates.
-
-    Returns:
-        ``(..., 3, 3)`` with ``cx, cy`` increased by 0.5.
-    """
-    out = np.array(K, dtype=np.float64, copy=True)
-    out[..., 0, 2] += 0.5
-    out[..., 1, 2] += 0.5
-    return out
+def _cached(cache_dir: str | Path | None, fp: str, build: Any) -> DepthSet:
+    return cached(cache_dir, fp, build, DepthSet.to_arrays, DepthSet.from_arrays, (*ARRAYS, "source"))
 
 
 def _intrinsics(fx: float, fy: float, cx: float, cy: float) -> np.ndarray:
@@ -209,131 +99,6 @@ def _intrinsics(fx: float, fy: float, cx: float, cy: float) -> np.ndarray:
 
 def _unit(v: np.ndarray) -> np.ndarray:
     return v / np.linalg.norm(v, axis=-1, keepdims=True)
-
-
-def point_clouds(ds: DepthSet) -> list[np.ndarray]:
-    """The back-projected point cloud of every frame (the reference of the MDPC, Sec. 4.3.2).
-
-    Args:
-        ds: the frames.
-
-    Returns:
-        ``N`` arrays ``(P_i, 3)``, camera frame, metres (pixels with ``depth_mm > 0``).
-    """
-    from hands.models.camera import depth_to_points
-
-    return [depth_to_points(ds.depth_mm[i].astype(np.float64) / 1000.0, ds.K[i]) for i in range(len(ds))]
-
-
-def mdpc_of(ds: DepthSet, points: np.ndarray | None = None) -> np.ndarray:
-    """MDPC (:func:`hands.metrics.mdpc_mm`) of 3-D points against each frame's point cloud.
-
-    Args:
-        ds: the frames.
-        points: ``(N, J, 3)`` metres; the labels ``ds.keypoints`` by default.
-
-    Returns:
-        ``(N, J)`` mm.
-    """
-    from hands.metrics import mdpc_mm
-
-    return mdpc_mm(ds.keypoints if points is None else points, point_clouds(ds))
-
-
-def normalize_batch(depth_mm: np.ndarray, centre_z_m: np.ndarray, cube_mm: float = CUBE_MM) -> np.ndarray:
-    """:func:`hands.data.depth.normalize_depth` of ``(N, H, W)`` mm with per-frame centres ``(N,)`` metres."""
-    return (
-        np.stack([normalize_depth(d, float(z) * 1000.0, cube_mm) for d, z in zip(depth_mm, centre_z_m, strict=True)])
-        if len(depth_mm)
-        else np.zeros(depth_mm.shape, np.float32)
-    )
-
-
-def fingerprint(generator: str, **params: Any) -> str:
-    """16-hex-digit sha256 of the generator version, name and parameters (JSON, sorted keys)."""
-    blob = json.dumps({"version": GENERATOR_VERSION, "generator": generator, **params}, sort_keys=True, default=str)
-    return hashlib.sha256(blob.encode()).hexdigest()[:16]
-
-
-# --------------------------------------------------------------------------------------------------------------
-# Cache
-# --------------------------------------------------------------------------------------------------------------
-
-
-def save_depthset(ds: DepthSet, path: str | Path) -> None:
-    """Write ``ds`` to ``path`` (``.npz``, compressed; depth as uint16 in 0.1 mm) atomically (tmp + rename)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    dmm = np.rint(ds.depth_mm.astype(np.float64) / DEPTH_STEP_MM)
-    if dmm.size and (dmm.min() < 0 or dmm.max() > np.iinfo(np.uint16).max):
-        raise ValueError("depth_mm outside the storable range [0, 6553.5] mm")
-    arrays = {k: getattr(ds, k) for k in _ARRAYS}
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez_compressed(
-                f,
-                depth_dmm=dmm.astype(np.uint16),
-                source=np.array(ds.source),
-                fingerprint=np.array(ds.fingerprint),
-                version=np.array(GENERATOR_VERSION),
-                **arrays,
-            )
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def load_depthset(path: str | Path, expected_fingerprint: str | None = None) -> DepthSet:
-    """Read a :class:`DepthSet` written by :func:`save_depthset`.
-
-    Raises:
-        DataError: missing, unreadable or inconsistent file, or a fingerprint other than ``expected_fingerprint``.
-    """
-    path = Path(path)
-    if not path.is_file():
-        raise DataError(f"{path}: cached data set not found")
-    try:
-        with np.load(path, allow_pickle=False) as f:
-            data = {k: f[k] for k in f.files}
-    except Exception as exc:  # zip / zlib / npy format errors of a damaged file
-        raise DataError(f"{path}: unreadable cached data set ({type(exc).__name__})") from None
-    missing = [k for k in ("depth_dmm", "source", "fingerprint", *_ARRAYS) if k not in data]
-    if missing:
-        raise DataError(f"{path}: cached data set lacks {missing}")
-    fp = str(data["fingerprint"])
-    if expected_fingerprint is not None and fp != expected_fingerprint:
-        raise DataError(f"{path}: fingerprint {fp} does not match the expected {expected_fingerprint}")
-    depth_mm = (data["depth_dmm"].astype(np.float64) * DEPTH_STEP_MM).astype(np.float32)
-    ds = DepthSet(
-        depth=normalize_batch(depth_mm, data["centre"][:, 2]) if depth_mm.ndim == 3 else depth_mm,
-        depth_mm=depth_mm,
-        **{k: data[k] for k in _ARRAYS},
-        source=str(data["source"]),
-        fingerprint=fp,
-    )
-    try:
-        ds.check()
-    except ValueError as exc:
-        raise DataError(f"{path}: {exc}") from None
-    return ds
-
-
-def _cached(cache_dir: str | Path | None, fp: str, build: Any) -> DepthSet:
-    if cache_dir is None:
-        return build()
-    path = Path(cache_dir) / f"{fp}.npz"
-    if path.is_file():
-        try:
-            return load_depthset(path, fp)
-        except DataError:
-            pass  # corrupt or stale: regenerate below
-    ds = build()
-    save_depthset(ds, path)
-    return ds
 
 
 # --------------------------------------------------------------------------------------------------------------
@@ -499,7 +264,7 @@ def _handid_labels(
         visible[j] = kp6[j, 2] * 1000.0 - depth_mm[r, c] <= _VISIBLE_TOL_MM[j]
         if visible[j]:
             uv[j] = (c, r)
-    lifted = lift_annotations(depth_mm, uv + 0.5, visible, floor_convention_K(K))  # Appendix A.2
+    lifted = lift_annotations(depth_mm, uv, visible, K)  # Appendix A.2
     keypoints = np.broadcast_to(centre, (21, 3)).copy()
     rays = np.broadcast_to(_unit(centre), (21, 3)).copy()
     label3d = np.zeros(21, dtype=bool)
@@ -551,7 +316,8 @@ def _generate(
     which, angles, rotations, K_full, target, rng_noise, rng_label = _sample_scenes(spec, n, seq, len(subject_ids))
     betas = subject_betas[which].astype(np.float64)
 
-    out = {k: [] for k in ("depth_mm", "K", "centre", "keypoints", "keypoints_true", "label3d", "label2d", "rays")}
+    out = {k: [] for k in ("K", "centre", "keypoints", "keypoints_true", "label3d", "label2d", "rays")}
+    depth_dmm = np.zeros((n, CROP_SIZE, CROP_SIZE), np.uint16)  # filled in place: no float copy of the whole set
     chunk = 256
     for s in range(0, n, chunk):
         e = min(s + chunk, n)
@@ -568,10 +334,10 @@ def _generate(
             # Sec. 4.3.2: cube on the (labelled) joints' mean, re-centred at the mean depth of the hand pixels
             c0 = (kp[i] if spec.labels == "handid" else labels[i]).mean(axis=0)
             t0 = crop_transform(K_full, c0, CUBE_MM, _RECENTRE_SIZE)
-            d0 = _splat_depth(verts[i], t0.K_crop - _HALF, _RECENTRE_SIZE) * 1000.0
+            d0 = _splat_depth(verts[i], t0.K_crop, _RECENTRE_SIZE) * 1000.0
             hand = d0[(d0 > 0) & (np.abs(d0 - c0[2] * 1000.0) <= CUBE_MM / 2.0)]
             c1 = c0 * (hand.mean() / (c0[2] * 1000.0)) if hand.size else c0
-            Kc = crop_transform(K_full, c1, CUBE_MM, CROP_SIZE).K_crop - _HALF
+            Kc = crop_transform(K_full, c1, CUBE_MM, CROP_SIZE).K_crop
             d = _render_depth(verts[i], faces, Kc, CROP_SIZE) * 1000.0
             if noise:
                 d = kinect_noise(d, rng_noise, **spec.noise)
@@ -581,7 +347,8 @@ def _generate(
                 lab, l3, l2, rays = _handid_labels(d, Kc, kp[i], c1, annotation_noise_px, rng_label)
             else:
                 lab, l3, l2, rays = labels[i], np.ones(21, bool), np.zeros(21, bool), _unit(labels[i])
-            for key, val in zip(out, (d, Kc, c1, lab, kp[i], l3, l2, rays), strict=True):
+            depth_dmm[s + i] = quantize_dmm(d)
+            for key, val in zip(out, (Kc, c1, lab, kp[i], l3, l2, rays), strict=True):
                 out[key].append(val)
 
     def stack(key: str, shape: tuple, dtype: Any) -> np.ndarray:
@@ -589,13 +356,11 @@ def _generate(
 
     from hands.models.skeleton import BONES
 
-    depth_mm = stack("depth_mm", (CROP_SIZE, CROP_SIZE), np.float32)
     centre = stack("centre", (3,), np.float64)
     kp_true = stack("keypoints_true", (21, 3), np.float64)
     parents, children = [p for p, _ in BONES], [c for _, c in BONES]
     ds = DepthSet(
-        depth=normalize_batch(depth_mm, centre[:, 2]),
-        depth_mm=depth_mm,
+        depth_dmm=depth_dmm,
         K=stack("K", (3, 3), np.float64),
         centre=centre,
         keypoints=stack("keypoints", (21, 3), np.float64),
@@ -611,9 +376,6 @@ def _generate(
     )
     ds.check()
     return ds
-
-
-_HALF = np.array([[0.0, 0.0, 0.5], [0.0, 0.0, 0.5], [0.0, 0.0, 0.0]])  # floor convention -> integer centres
 
 
 def _check_n(n: int) -> int:
@@ -756,137 +518,6 @@ def him_like(
     )
 
 
-# --------------------------------------------------------------------------------------------------------------
-# The real NYU format
-# --------------------------------------------------------------------------------------------------------------
-
-NYU_TEST_SUBJECT_SPLIT = 2440  # NYU test frames 0..2439 are subject 1, the rest subject 2 (see nyu_from_folder)
-
-
-def _nyu_fingerprint(nyu: Any, index: np.ndarray) -> str:
-    h = hashlib.sha256()
-    h.update((nyu.split_dir / "joint_data.mat").read_bytes())
-    for i in index:
-        p = nyu.depth_path(int(i))
-        h.update(f"{p.name}:{p.stat().st_size};".encode())
-    return fingerprint("nyu_from_folder", files=h.hexdigest(), kinect=nyu.kinect, index=index.tolist())
-
-
-def _even_subset(total: int, n: int | None) -> np.ndarray:
-    if n is None or n >= total:
-        return np.arange(total)
-    return np.unique(np.linspace(0, total - 1, int(n)).round().astype(np.int64))
-
-
-def nyu_from_folder(
-    root: str | Path,
-    split: str = "test",
-    n: int | None = None,
-    cache_dir: str | Path | None = None,
-    kinect: int = 1,
-) -> DepthSet:
-    """The real NYU dataset (:func:`hands.data.nyu.load_nyu`), pre-processed into a :class:`DepthSet`.
-
-    Labels are the 21 keypoints of the All-21 mapping (:mod:`hands.data.nyu`), all 3-D; the cube is centred on
-    their mean, then re-centred (:func:`hands.data.depth.preprocess_depth`). Subjects: ``train`` = 0; ``test``:
-    frames ``0..2439`` subject 1, the rest subject 2 (the NYU test set holds two users, the first 2440 frames
-    the first one: M. Oberweger, github.com/moberweger/deep-prior-pp issue #4, as used by DeepPrior++).
-    ``bone_lengths`` come from the 21 keypoints, ``betas`` are NaN.
-
-    Args:
-        root: dataset folder holding ``train/`` and ``test/``.
-        split: ``"train"`` or ``"test"``.
-        n: keep ``n`` frames evenly spaced over the split (all by default).
-        cache_dir: cache folder for the pre-processed frames (None: no cache).
-        kinect: Kinect index (1 = front view).
-
-    Returns:
-        :class:`DepthSet` with ``source = "nyu"``.
-
-    Raises:
-        DataError: missing / malformed folder or files (one line naming the file).
-    """
-    from hands.data.depth import preprocess_depth
-    from hands.data.nyu import load_nyu
-
-    nyu = load_nyu(root, split, kinect=kinect)
-    index = _even_subset(len(nyu), n)
-    fp = _nyu_fingerprint(nyu, index)
-
-    def build() -> DepthSet:
-        from hands.models.skeleton import BONES
-
-        kp_all = nyu.keypoints21
-        out = {k: [] for k in ("depth", "depth_mm", "K", "centre")}
-        for i in index:
-            crop = preprocess_depth(nyu.depth(int(i)), nyu.K, kp_all[i].mean(axis=0))
-            t = crop.transform
-            d = np.where(crop.depth < 1.0, t.centre_mm + crop.depth.astype(np.float64) * t.cube_mm / 2.0, 0.0)
-            d = np.rint(d / DEPTH_STEP_MM) * DEPTH_STEP_MM
-            out["depth_mm"].append(d.astype(np.float32))
-            out["K"].append(t.K_crop - _HALF)
-            out["centre"].append(t.centre_m)
-        m = len(index)
-        kp = kp_all[index]
-        depth_mm = np.stack(out["depth_mm"]) if m else np.zeros((0, CROP_SIZE, CROP_SIZE), np.float32)
-        centre = np.stack(out["centre"]) if m else np.zeros((0, 3))
-        parents, children = [p for p, _ in BONES], [c for _, c in BONES]
-        if split == "train":
-            subject = np.zeros(m, dtype=np.int64)
-        else:
-            subject = np.where(index < NYU_TEST_SUBJECT_SPLIT, 1, 2).astype(np.int64)
-        ds = DepthSet(
-            depth=normalize_batch(depth_mm, centre[:, 2]),
-            depth_mm=depth_mm,
-            K=np.stack(out["K"]) if m else np.zeros((0, 3, 3)),
-            centre=centre,
-            keypoints=kp.copy(),
-            keypoints_true=kp.copy(),
-            label3d=np.ones((m, 21), bool),
-            label2d=np.zeros((m, 21), bool),
-            rays=_unit(kp) if m else np.zeros((0, 21, 3)),
-            subject=subject,
-            bone_lengths=np.linalg.norm(kp[:, children] - kp[:, parents], axis=-1),
-            betas=np.full((m, 10), np.nan),
-            source="nyu",
-            fingerprint=fp,
-        )
-        ds.check()
-        return ds
-
-    return _cached(cache_dir, fp, build)
-
-
-def keypoints21_to_nyu36(keypoints: np.ndarray, palm_half_width_m: float = 0.02) -> np.ndarray:
-    """36 NYU points whose All-21 mapping (:data:`hands.data.nyu.NYU_TO_21`) gives back ``keypoints``.
-
-    The finger joints are copied, the segment ends ``KNU1_A`` / ``KNU2_A`` are put on the next joint,
-    ``PALM_1`` / ``PALM_2`` at ``palm_half_width_m`` either side of the wrist along the pinky -> index MCP
-    direction, ``PALM_3 .. PALM_6`` on the middle of the palm (wrist to middle MCP). For fixtures only.
-
-    Args:
-        keypoints: ``(N, 21, 3)`` metres.
-        palm_half_width_m: half the distance of the two wrist-side points, metres.
-
-    Returns:
-        ``(N, 36, 3)`` metres.
-    """
-    kp = np.asarray(keypoints, dtype=np.float64)
-    if kp.ndim != 3 or kp.shape[1:] != (21, 3):
-        raise ValueError(f"keypoints must have shape (N, 21, 3), got {kp.shape}")
-    j = np.zeros((kp.shape[0], 36, 3))
-    for k, first in enumerate((24, 18, 12, 6, 0)):  # thumb, index, middle, ring, pinky blocks of NYU
-        base, mid, dist, tip = (kp[:, 1 + 4 * k + m] for m in range(4))
-        j[:, first + 0], j[:, first + 1] = tip, dist  # KNU3_A, KNU3_B
-        j[:, first + 2], j[:, first + 3] = dist, mid  # KNU2_A, KNU2_B
-        j[:, first + 4], j[:, first + 5] = mid, base  # KNU1_A, KNU1_B
-    side = _unit(kp[:, 5] - kp[:, 17])
-    j[:, 30] = kp[:, 0] - palm_half_width_m * side
-    j[:, 31] = kp[:, 0] + palm_half_width_m * side
-    j[:, 32:36] = (0.5 * (kp[:, 0] + kp[:, 9]))[:, None]
-    return j
-
-
 def nyu_format_frames(
     n: int, seed: int = 0, split: str = "test", noise: bool = True, hand_model: str = "builtin"
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -919,20 +550,6 @@ def nyu_format_frames(
     shift = target - kp.mean(axis=1)
     depth = np.zeros((n, h, w))
     for i in range(n):
-        d = render_buffers([(verts[i] + shift[i], faces)], K - _HALF, w, h).depth * 1000.0
+        d = render_buffers([(verts[i] + shift[i], faces)], K, w, h).depth * 1000.0
         depth[i] = kinect_noise(d, rng_noise, **_NYU_SPEC.noise) if noise else d
     return depth, keypoints21_to_nyu36(kp + shift[:, None])
-
-
-def concat(sets: Sequence[DepthSet]) -> DepthSet:
-    """Concatenate sets of the same source (fingerprints joined with ``+``)."""
-    if not sets:
-        raise ValueError("concat needs at least one DepthSet")
-    if len({s.source for s in sets}) != 1:
-        raise ValueError(f"concat: mixed sources {[s.source for s in sets]}")
-    arrays = {
-        f.name: np.concatenate([getattr(s, f.name) for s in sets])
-        for f in fields(DepthSet)
-        if f.name not in ("source", "fingerprint")
-    }
-    return replace(sets[0], **arrays, fingerprint="+".join(s.fingerprint for s in sets))
