@@ -1,4 +1,5 @@
-"""Tests of the chapter-4 data pipeline: datasets per config, mixed batches, augmentation, eval batches."""
+"""Tests of the chapter-4 data pipeline: datasets per config (data.py), mixed batches, augmentation, eval batches
+(batches.py)."""
 
 from __future__ import annotations
 
@@ -6,13 +7,14 @@ import numpy as np
 import pytest
 import torch
 
-from hands.data import modelloss_data as md
-from hands.data import synthetic_depth as sd
 from hands.data.depth import Augmentation
-from hands.data.nyu import write_nyu_fixture
+from hands.data.nyu import LAB_6, write_nyu_fixture
 from hands.data.quadtree import quadtree_gaussians_batch
 from hands.errors import DataError, HandsError
 from hands.models.skeleton import BONES
+from hands.papers.modelloss import batches as md
+from hands.papers.modelloss import data as mdata
+from hands.papers.modelloss import synthetic as sd
 from hands.papers.modelloss.config import DATA
 
 TINY = dict(DATA, n_train=12, n_handid=8, n_him=12, n_test=6, n_him_test=4)
@@ -26,7 +28,7 @@ def cache(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def data(cache):
-    return md.load_data(dict(TINY, him=True), "builtin", cache, None)
+    return mdata.load_data(dict(TINY, him=True), "builtin", cache, None)
 
 
 def _bones(kp: np.ndarray) -> np.ndarray:
@@ -42,13 +44,13 @@ def test_load_data_sources_follow_the_config(data, cache):
     assert len(data.test) == 6 and set(data.test.subject.tolist()) == {1, 2}
     assert len(data.him_test) == 4 and data.him_test.source == "him"
     assert data.train["him"].fingerprint != data.him_test.fingerprint
-    default = md.load_data(TINY, "builtin", cache, None)  # handid on, him off
+    default = mdata.load_data(TINY, "builtin", cache, None)  # handid on, him off
     assert set(default.train) == {"nyu", "handid"}
     assert default.fingerprint != data.fingerprint
-    cross = md.load_data(dict(TINY, train_set="him", handid=False), "builtin", cache, None)
+    cross = mdata.load_data(dict(TINY, train_set="him", handid=False), "builtin", cache, None)
     assert set(cross.train) == {"him"}  # Fig. 4.8: HIM only
     # same config -> same fingerprint (cached)
-    assert md.load_data(dict(TINY, him=True), "builtin", cache, None).fingerprint == data.fingerprint
+    assert mdata.load_data(dict(TINY, him=True), "builtin", cache, None).fingerprint == data.fingerprint
 
 
 @pytest.mark.parametrize(
@@ -57,7 +59,7 @@ def test_load_data_sources_follow_the_config(data, cache):
 )
 def test_bad_config_values_are_one_line_hands_errors(override, key):
     with pytest.raises(HandsError) as e:
-        md.load_data(dict(TINY, **override), "builtin", None, None)
+        mdata.load_data(dict(TINY, **override), "builtin", None, None)
     assert f"data.{key}" in str(e.value) and "\n" not in str(e.value)
 
 
@@ -65,12 +67,12 @@ def test_load_data_with_a_real_nyu_folder(tmp_path, cache):
     depth, joints = sd.nyu_format_frames(3, seed=1, split="test")
     write_nyu_fixture(tmp_path, depth, joints, split="test")
     write_nyu_fixture(tmp_path, depth, joints, split="train")
-    d = md.load_data(dict(TINY, handid=False), "builtin", cache, tmp_path)
+    d = mdata.load_data(dict(TINY, handid=False), "builtin", cache, tmp_path)
     assert len(d.train["nyu"]) == 3 and len(d.test) == 3
     np.testing.assert_array_equal(d.train["nyu"].subject, 0)
     assert len(d.him_test) == 4  # HIM-like test stays synthetic
     with pytest.raises(DataError):
-        md.load_data(TINY, "builtin", cache, tmp_path / "missing")
+        mdata.load_data(TINY, "builtin", cache, tmp_path / "missing")
 
 
 # ---------------------------------------------------------------------------------------- mixing
@@ -145,7 +147,7 @@ def test_quadtree_fields_are_those_of_the_augmented_depth(data):
     g = quadtree_gaussians_batch(b["depth_mm"].numpy(), 64, 15.0)
     np.testing.assert_array_equal(b["img_mask"].numpy(), g.mask)
     m = g.mask
-    np.testing.assert_allclose(b["img_mu"].numpy()[m], g.centres[m] - 0.5)  # integer pixel centres
+    np.testing.assert_allclose(b["img_mu"].numpy()[m], g.centres[m])  # integer pixel centres, as the quadtree
     np.testing.assert_allclose(b["img_sigma"].numpy()[m], g.sigmas[m])
     np.testing.assert_allclose(b["img_depth"].numpy()[m], g.depths[m])
     assert m.sum(1).min() > 0
@@ -158,7 +160,7 @@ def test_quadtree_fields_are_those_of_the_augmented_depth(data):
 
 def test_supervision_masks_labels(data):
     lab6 = np.zeros(21, bool)
-    lab6[list(sd.LAB_6)] = True
+    lab6[list(LAB_6)] = True
     for sup in ("lab6", "all21"):
         b = md.MixedBatches(data.train, batch_size=16, seed=0, supervision=sup).batch(0)
         src = b["source"].numpy()
@@ -193,7 +195,7 @@ def test_augmentation_is_rigid_and_keeps_labels_on_the_hand(data):
             frac.append((a["depth_mm"][f].numpy()[px[ok, 1], px[ok, 0]] > 0).sum() / 21)
         # 3-D labels lie on their rays, rays are unit vectors
         l3 = a["label3d"].numpy()
-        cos = np.einsum("bkc,bkc->bk", sd._unit(kp_a), a["rays"].double().numpy())
+        cos = np.einsum("bkc,bkc->bk", kp_a / np.linalg.norm(kp_a, axis=-1, keepdims=True), a["rays"].double().numpy())
         np.testing.assert_allclose(cos[l3], 1.0, atol=1e-5)
     assert np.mean(frac) > 0.75
 

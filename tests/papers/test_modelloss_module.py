@@ -72,7 +72,7 @@ def render_batch(hand, rotation, wrist, articulation, n_max=128):
         "label2d": torch.zeros(b, 21, dtype=torch.bool),
         "rays": torch.zeros(b, 21, 3),
         "source": torch.zeros(b, dtype=torch.long),
-        "img_mu": torch.where(g.mask[..., None], g.centres - 0.5, 0.0),  # render convention: centres at integers
+        "img_mu": torch.as_tensor(g.centres),  # integer pixel centres, as the ray caster
         "img_sigma": g.sigmas,
         "img_depth": g.depths,
         "img_mask": g.mask,
