@@ -242,3 +242,53 @@ def test_writer_rejects_bad_arrays(tmp_path):
     bad[0, 0, 2] = -0.1
     with pytest.raises(ValueError):
         write_nyu_fixture(tmp_path, depth, bad)
+
+
+# ---------------------------------------------------------------------------------------- faults of a --data folder
+
+
+def _rewrite_mat(path, **arrays):
+    mat = {k: v for k, v in scipy.io.loadmat(path).items() if not k.startswith("__")}
+    scipy.io.savemat(path, {**mat, **arrays})
+
+
+def test_zero_frame_mat_is_one_line(nyu_root):
+    root, *_ = nyu_root
+    path = root / "test" / "joint_data.mat"
+    _rewrite_mat(path, joint_xyz=np.zeros((1, 0, 36, 3)), joint_uvd=np.zeros((1, 0, 36, 3)))
+    with pytest.raises(DataError, match="no frames") as e:
+        load_nyu(root, split="test")
+    _one_line(e, "joint_data.mat")
+
+
+@pytest.mark.parametrize("frame", [0, 2])
+def test_all_zero_joints_are_one_line(nyu_root, frame):
+    root, _, joints = nyu_root
+    path = root / "test" / "joint_data.mat"
+    xyz = scipy.io.loadmat(path)["joint_xyz"].copy()
+    xyz[0, frame] = 0.0
+    _rewrite_mat(path, joint_xyz=xyz)
+    with pytest.raises(DataError, match=f"depth <= 0.*frame {frame + 1}") as e:
+        load_nyu(root, split="test")
+    _one_line(e, "joint_data.mat")
+
+
+@pytest.mark.parametrize("where", ["png", "mat", "split", "root"])
+def test_symlink_loops_are_one_line(nyu_root, where):
+    root, *_ = nyu_root
+    target = {
+        "png": root / "test" / "depth_1_0000002.png",
+        "mat": root / "test" / "joint_data.mat",
+        "split": root / "test",
+        "root": root / "loop",
+    }[where]
+    if target.is_dir():
+        import shutil
+
+        shutil.rmtree(target)
+    else:
+        target.unlink(missing_ok=True)
+    target.symlink_to(target.name)  # a link to itself
+    with pytest.raises(DataError, match="symlink loop") as e:
+        load_nyu(target if where == "root" else root, split="test")
+    _one_line(e, target.name)

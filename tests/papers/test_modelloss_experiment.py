@@ -15,8 +15,8 @@ REPO = Path(__file__).resolve().parents[2]
 
 @pytest.fixture(scope="module")
 def nyu_root(tmp_path_factory):
-    from hands.data import synthetic_depth as sd
     from hands.data.nyu import write_nyu_fixture
+    from hands.papers.modelloss import synthetic as sd
 
     root = tmp_path_factory.mktemp("nyu")
     for split, n in (("train", 8), ("test", 6)):
@@ -60,6 +60,32 @@ def test_corrupt_nyu_data_is_one_line(tmp_path, nyu_root, capsys):
     assert code == 2
     err = capsys.readouterr().err.strip().splitlines()[-1]
     assert "joint_data.mat" in err and err.startswith("hands: ")
+
+
+@pytest.mark.parametrize("fault", ["zero_frames", "all_zero_joints", "symlink_loop"])
+def test_nyu_input_faults_are_one_line_exit_2(tmp_path, nyu_root, capsys, fault):
+    import scipy.io
+
+    bad = tmp_path / "bad"
+    shutil.copytree(nyu_root, bad)
+    mat_path = bad / "test" / "joint_data.mat"
+    mat = {k: v for k, v in scipy.io.loadmat(mat_path).items() if not k.startswith("__")}
+    if fault == "zero_frames":
+        scipy.io.savemat(mat_path, dict(mat, joint_xyz=mat["joint_xyz"][:, :0], joint_uvd=mat["joint_uvd"][:, :0]))
+    elif fault == "all_zero_joints":
+        scipy.io.savemat(mat_path, dict(mat, joint_xyz=0 * mat["joint_xyz"], joint_uvd=0 * mat["joint_uvd"]))
+    else:
+        png = bad / "test" / "depth_1_0000003.png"
+        png.unlink()
+        png.symlink_to(png.name)
+    project = _project(tmp_path / "p")
+    code = main(
+        ["reproduce", "4.1", "--profile", "tiny", "--rows", "^Full$", "--data", str(bad), "--root", str(project)]
+    )
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2, err
+    assert err[-1].startswith("hands: ") and str(bad / "test") in err[-1], err
+    assert "Traceback" not in "\n".join(err)
 
 
 def test_bone_length_f1_and_subsets():

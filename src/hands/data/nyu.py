@@ -236,6 +236,15 @@ class NYUSet:
         return np.stack([self.depth(i) for i in idx]) if len(idx) else np.zeros((0, *NYU_IMAGE_SHAPE), np.float32)
 
 
+def _check_link(path: Path, what: str) -> None:
+    """Raise DataError if ``path`` is a symlink that loops or dangles (``is_dir`` / ``is_file`` say only False)."""
+    if path.is_symlink():
+        try:
+            path.resolve(strict=True)
+        except (OSError, RuntimeError):  # ELOOP / ENOENT; Python < 3.13 raises RuntimeError for a loop
+            raise DataError(f"{path}: {what} is a symlink loop or a dangling link") from None
+
+
 def _load_mat(path: Path) -> dict:
     import scipy.io
 
@@ -282,17 +291,21 @@ def load_nyu(root: str | Path, split: str = "train", kinect: int = 1, max_frames
         :class:`NYUSet` (depth images are read on access).
 
     Raises:
-        DataError: missing root / split / files, corrupt or malformed ``joint_data.mat``, missing depth PNGs.
+        DataError: missing root / split / files, a symlink loop or dangling link among them, corrupt or malformed
+            ``joint_data.mat`` (no frames, joints at depth <= 0 such as all-zero joints), missing depth PNGs.
     """
     root = Path(root)
     if split not in SPLITS:
         raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
+    _check_link(root, "the NYU dataset folder")
     if not root.is_dir():
         raise DataError(f"{root}: NYU dataset folder not found")
     split_dir = root / split
+    _check_link(split_dir, "the NYU split folder")
     if not split_dir.is_dir():
         raise DataError(f"{split_dir}: NYU split folder not found")
     mat_path = split_dir / "joint_data.mat"
+    _check_link(mat_path, "joint_data.mat")
     mat = _load_mat(mat_path)
     names = _joint_names(mat, mat_path)
     xyz = _joint_array(mat, "joint_xyz", mat_path)
@@ -301,16 +314,25 @@ def load_nyu(root: str | Path, split: str = "train", kinect: int = 1, max_frames
         raise DataError(f"{mat_path}: 'joint_uvd' has shape {uvd.shape} but 'joint_xyz' has {xyz.shape}")
     if not 1 <= kinect <= xyz.shape[0]:
         raise DataError(f"{mat_path}: kinect {kinect} requested but the file has {xyz.shape[0]} Kinect(s)")
+    if xyz.shape[1] == 0:
+        raise DataError(f"{mat_path}: no frames ('joint_xyz' has shape {xyz.shape})")
     n = xyz.shape[1] if max_frames is None else min(int(max_frames), xyz.shape[1])
     xyz, uvd = xyz[kinect - 1, :n], uvd[kinect - 1, :n]
     if not (np.isfinite(xyz).all() and np.isfinite(uvd).all()):
         raise DataError(f"{mat_path}: 'joint_xyz' / 'joint_uvd' contain NaN or inf")
+    behind = np.flatnonzero((xyz[..., 2] <= 0).any(axis=1))  # all-zero joints, or joints behind the camera
+    if behind.size:
+        raise DataError(
+            f"{mat_path}: {behind.size} frame(s) of Kinect {kinect} have joints at depth <= 0 "
+            f"(all-zero joints?), the first is frame {int(behind[0]) + 1}"
+        )
     frames = np.arange(1, n + 1, dtype=np.int64)
     present = set(os.listdir(split_dir))
     for f in frames:
         p = depth_png_path(split_dir, kinect, int(f))
         if p.name not in present:
             raise DataError(f"{p}: depth image not found")
+        _check_link(p, "the depth image")
     return NYUSet(split_dir, int(kinect), frames, nyu_xyz_to_camera(xyz), uvd, names)
 
 
