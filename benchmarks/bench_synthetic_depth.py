@@ -2,10 +2,10 @@
 
 Measures, in the same run:
 
-* frames/s of :func:`hands.data.synthetic_depth.nyu_like`, ``handid_like`` and ``him_like`` (no cache), against
+* frames/s of :func:`hands.papers.modelloss.synthetic.nyu_like`, ``handid_like`` and ``him_like`` (no cache), against
   the baseline of one bare 128 x 128 ray cast of the same hand meshes per frame (the floor of the generator);
 * read time and size per frame of the ``.npz`` cache;
-* batches/s of :class:`hands.data.modelloss_data.MixedBatches` (batch 16, NYU:HIM:HANDID = 3:3:2) with and
+* batches/s of :class:`hands.papers.modelloss.batches.MixedBatches` (batch 16, NYU:HIM:HANDID = 3:3:2) with and
   without augmentation (the un-augmented collate is the baseline);
 * the MDPC of the clean and the HIM-like biased labels (Sec. 4.3.2: 9.10 vs 21.54 mm median).
 
@@ -22,11 +22,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from hands.data import _poses
-from hands.data import modelloss_data as md
-from hands.data import synthetic_depth as sd
+from hands.data.cache import MEMORY, read_npz
 from hands.data.depth import crop_transform
 from hands.metrics import median_mean
+from hands.papers.modelloss import batches as md
+from hands.papers.modelloss import poses as _poses
+from hands.papers.modelloss import synthetic as sd
+from hands.papers.modelloss.depthset import ARRAYS, DepthSet, mdpc_of
 
 
 def _render_baseline(n: int) -> float:
@@ -41,7 +43,7 @@ def _render_baseline(n: int) -> float:
     K = sd._intrinsics(*sd.NYU_K)
     t = time.perf_counter()
     for i in range(n):
-        Kc = crop_transform(K, kp[i].mean(0) + shift[i], 300.0, 128).K_crop - sd._HALF
+        Kc = crop_transform(K, kp[i].mean(0) + shift[i], 300.0, 128).K_crop
         sd._render_depth(verts[i] + shift[i], faces, Kc, 128)
     return time.perf_counter() - t
 
@@ -65,12 +67,13 @@ def main() -> None:
         print(f"{name:12s} (no cache)               {n / dt:8.1f} frames/s   {dt / base:5.2f} x baseline")
 
     with tempfile.TemporaryDirectory() as tmp:
+        MEMORY.clear()  # time the disk cache, not the in-memory one
         t = time.perf_counter()
         sd.nyu_like(n, seed=0, cache_dir=tmp)
         write = time.perf_counter() - t
         path = next(Path(tmp).glob("*.npz"))
         t = time.perf_counter()
-        sd.load_depthset(path)
+        DepthSet.from_arrays(read_npz(path, ARRAYS), path.stem)
         read = time.perf_counter() - t
         size = path.stat().st_size
         print(
@@ -89,10 +92,10 @@ def main() -> None:
     print(f"batches (16, 3:3:2, quadtree 256): plain {rates[False]:.1f}/s, augmented {rates[True]:.1f}/s "
           f"({rates[False] / rates[True]:.2f} x slower) = {16 * rates[True]:.0f} frames/s")  # fmt: skip
 
-    clean_nyu = median_mean(sd.mdpc_of(sets["nyu_like"]))
+    clean_nyu = median_mean(mdpc_of(sets["nyu_like"]))
     him = sets["him_like"]
-    clean_him = median_mean(sd.mdpc_of(him, him.keypoints_true))
-    biased = median_mean(sd.mdpc_of(him))
+    clean_him = median_mean(mdpc_of(him, him.keypoints_true))
+    biased = median_mean(mdpc_of(him))
     print(f"MDPC median / mean mm: NYU-like labels {clean_nyu[0]:.2f} / {clean_nyu[1]:.2f}; HIM-like true "
           f"{clean_him[0]:.2f} / {clean_him[1]:.2f}; HIM-like labels {biased[0]:.2f} / {biased[1]:.2f} "
           f"(ratio {biased[0] / clean_him[0]:.2f}; thesis 21.54 / 9.10 = 2.37)")  # fmt: skip

@@ -53,6 +53,20 @@ def test_load_data_sources_follow_the_config(data, cache):
     assert mdata.load_data(dict(TINY, him=True), "builtin", cache, None).fingerprint == data.fingerprint
 
 
+def test_rows_of_one_invocation_share_the_loaded_data(data, cache):
+    from hands.data.cache import MEMORY
+
+    again = mdata.load_data(dict(TINY, him=True), "builtin", cache, None)  # the next row, same data config
+    for name in data.train:
+        assert again.train[name] is data.train[name]  # one copy in memory, not one per row
+    assert again.test is data.test and again.him_test is data.him_test
+    other = mdata.load_data(dict(TINY, handid=False), "builtin", cache, None)  # w.o. HANDID: shares the rest
+    assert other.train["nyu"] is data.train["nyu"] and "handid" not in other.train
+    assert MEMORY.get(data.test.fingerprint) is data.test
+    MEMORY.clear()
+    assert mdata.load_data(dict(TINY, him=True), "builtin", cache, None).test is not data.test  # from disk
+
+
 @pytest.mark.parametrize(
     "override, key",
     [({"train_set": "msra"}, "train_set"), ({"n_train": -1}, "n_train"), ({"handid": "yes"}, "handid")],

@@ -384,6 +384,21 @@ def _check_n(n: int) -> int:
     return int(n)
 
 
+def _nyu_subjects(seed: int, split: str) -> tuple[np.ndarray, np.ndarray, np.random.SeedSequence]:
+    """``(ids, betas (n, 10), seed sequence)`` of the NYU-like subjects of a split (:func:`nyu_like`, the fixtures)."""
+    if split == "train":
+        ids, betas = np.array([0]), NYU_TRAIN_BETAS[None]
+    else:
+        ids, betas = np.array([1, 2]), NYU_TEST_BETAS
+    return ids, betas, np.random.SeedSequence([int(seed), 1, 0 if split == "train" else 1])
+
+
+def _drawn_subjects(seed: int, tag: int, n_subjects: int, first_id: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(ids, betas (n_subjects, 10) ~ N(0, I))`` of the HANDID-like (tag 2) or HIM-like (tag 3) subjects."""
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), tag, 99]))
+    return first_id + np.arange(int(n_subjects)), rng.normal(size=(int(n_subjects), 10))
+
+
 def _model_id(hand_model: str) -> str:
     return _model_and_skeleton(str(hand_model))[0].data.id
 
@@ -419,11 +434,7 @@ def nyu_like(
     if split not in ("train", "test"):
         raise ValueError(f"split must be 'train' or 'test', got {split!r}")
     fp = fingerprint("nyu_like", n=n, seed=int(seed), split=split, noise=bool(noise), model=_model_id(hand_model))
-    if split == "train":
-        ids, betas = np.array([0]), NYU_TRAIN_BETAS[None]
-    else:
-        ids, betas = np.array([1, 2]), NYU_TEST_BETAS
-    seq = np.random.SeedSequence([int(seed), 1, 0 if split == "train" else 1])
+    ids, betas, seq = _nyu_subjects(seed, split)
     return _cached(cache_dir, fp, lambda: _generate(_NYU_SPEC, n, seq, ids, betas, noise, str(hand_model), fp))
 
 
@@ -463,8 +474,7 @@ def handid_like(
         n_subjects=int(n_subjects), annotation_noise_px=float(annotation_noise_px),
     )  # fmt: skip
     seq = np.random.SeedSequence([int(seed), 2])
-    betas = np.random.default_rng(np.random.SeedSequence([int(seed), 2, 99])).normal(size=(int(n_subjects), 10))
-    ids = 3 + np.arange(int(n_subjects))
+    ids, betas = _drawn_subjects(seed, 2, n_subjects, first_id=3)
     return _cached(
         cache_dir,
         fp,
@@ -511,8 +521,7 @@ def him_like(
         n_subjects=int(n_subjects), bias=bias, split=split,
     )  # fmt: skip
     seq = np.random.SeedSequence([int(seed), 3, 0 if split == "train" else 1])
-    betas = np.random.default_rng(np.random.SeedSequence([int(seed), 3, 99])).normal(size=(int(n_subjects), 10))
-    ids = 100 + np.arange(int(n_subjects))
+    ids, betas = _drawn_subjects(seed, 3, n_subjects, first_id=100)
     return _cached(
         cache_dir, fp, lambda: _generate(_HIM_SPEC, n, seq, ids, betas, noise, str(hand_model), fp, him_bias=bias)
     )
@@ -542,8 +551,7 @@ def nyu_format_frames(
     n = _check_n(n)
     model, skeleton = _model_and_skeleton(str(hand_model))
     faces = model.faces.numpy().astype(np.int64)
-    ids, betas = (np.array([0]), NYU_TRAIN_BETAS[None]) if split == "train" else (np.array([1, 2]), NYU_TEST_BETAS)
-    seq = np.random.SeedSequence([int(seed), 1, 0 if split == "train" else 1])
+    ids, betas, seq = _nyu_subjects(seed, split)
     which, angles, rotations, K, target, rng_noise, _ = _sample_scenes(_NYU_SPEC, n, seq, len(ids))
     w, h = IMAGE_WH
     verts, kp, _, _ = _pose_hands(model, skeleton, betas[which], angles, rotations)
