@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 import torch
 
-from hands.models.camera import crop_intrinsics, depth_to_points, intrinsics, project, unproject
+from hands.models.camera import depth_to_points, intrinsics, project, unproject
 
 K = intrinsics(100.0, 200.0, 50.0, 40.0)
 
@@ -67,16 +67,6 @@ def test_depth_to_points():
     np.testing.assert_allclose(pts_t.numpy(), expected)
     # round trip: projecting the points gives back the pixel centres
     np.testing.assert_allclose(project(pts, K), rc[:, ::-1].astype(float))
-
-
-def test_crop_intrinsics():
-    # crop starting at pixel (x0, y0) = (10, 20), 100 x 50 px, resized to 200 x 100 (factor 2)
-    kc = crop_intrinsics(K, (10, 20, 100, 50), (200, 100))
-    p = np.array([0.05, 0.02, 0.5])
-    u, v = project(p, K)
-    np.testing.assert_allclose(project(p, kc), [(u - 10 + 0.5) * 2 - 0.5, (v - 20 + 0.5) * 2 - 0.5])
-    # no resize: a pure shift of the principal point
-    np.testing.assert_allclose(crop_intrinsics(K, (10, 20, 30, 30), (30, 30))[:2, 2], [40.0, 20.0])
 
 
 def test_shape_errors():

@@ -8,7 +8,6 @@ import trimesh
 
 from hands.models.camera import depth_to_points, project
 from hands.render import (
-    PIXEL_CENTER_OFFSET,
     available_backends,
     camera_rays,
     first_hit,
@@ -36,8 +35,8 @@ def test_box_front_face_depth_and_pixels():
     v, f = _box((0.2, 0.2, 0.1), (0.0, 0.0, 0.55))
     K = _k(100.0, 31.7, 32.3)
     b = render_buffers([(v, f)], K, 64, 64)
-    cols = np.arange(64) + PIXEL_CENTER_OFFSET
-    rows = np.arange(64) + PIXEL_CENTER_OFFSET
+    cols = np.arange(64)
+    rows = np.arange(64)
     expected = (np.abs(rows - 32.3)[:, None] < 20) & (np.abs(cols - 31.7)[None, :] < 20)
     assert expected.sum() == 40 * 40
     np.testing.assert_array_equal(b.mask, expected)
@@ -59,7 +58,7 @@ def test_tilted_plane_depth_matches_hand_computed():
     K = _k(80.0, 20.0, 16.0)
     b = render_buffers([(v, f)], K, 40, 32)
     assert b.mask.all()
-    c = np.arange(40) + PIXEL_CENTER_OFFSET
+    c = np.arange(40)
     expected = 0.5 / (1.0 - 0.3 * (c - 20.0) / 80.0)
     np.testing.assert_allclose(b.depth, np.broadcast_to(expected, (32, 40)), rtol=1e-12)
 
@@ -121,7 +120,7 @@ def test_pixel_convention_matches_camera_project():
     b = render_buffers([(v, np.array([[0, 1, 2]]))], K, 32, 30)
     uv = project(v, K)
     rr, cc = np.mgrid[0:30, 0:32]
-    p = np.stack([cc + PIXEL_CENTER_OFFSET, rr + PIXEL_CENTER_OFFSET], -1).astype(float)
+    p = np.stack([cc, rr], -1).astype(float)
 
     def edge(a, c):  # signed area of (a, c, p)
         return (c[0] - a[0]) * (p[..., 1] - a[1]) - (c[1] - a[1]) * (p[..., 0] - a[0])
@@ -133,7 +132,7 @@ def test_pixel_convention_matches_camera_project():
     np.testing.assert_array_equal(b.mask[margin], inside[margin])
     # a vertex's own pixel (rounded projection) is covered when the vertex is interior to a larger mesh:
     u0, v0 = project(np.array([0.0, 0.0, 0.5]), K)
-    assert b.mask[int(round(v0 - PIXEL_CENTER_OFFSET)), int(round(u0 - PIXEL_CENTER_OFFSET))]
+    assert b.mask[int(round(v0)), int(round(u0))]
 
 
 def test_near_and_far_clipping():
@@ -155,8 +154,8 @@ def test_orthographic_box():
     v, f = _box((0.2, 0.2, 0.1), (0.0, 0.0, 0.55))
     K = _k(200.0, 31.7, 32.3)
     b = render_buffers([(v, f)], K, 64, 64, orthographic=True)
-    cols = np.arange(64) + PIXEL_CENTER_OFFSET
-    rows = np.arange(64) + PIXEL_CENTER_OFFSET
+    cols = np.arange(64)
+    rows = np.arange(64)
     expected = (np.abs(rows - 32.3)[:, None] < 20) & (np.abs(cols - 31.7)[None, :] < 20)
     np.testing.assert_array_equal(b.mask, expected)
     np.testing.assert_allclose(b.depth[expected], 0.5, atol=1e-12)
@@ -207,7 +206,7 @@ def test_camera_rays_cached_and_read_only():
     assert d1.shape == (16 * 12, 3) and not d1.flags.writeable
     np.testing.assert_array_equal(d1[:, 2], 1.0)
     # row-major pixel order: ray index r * W + c points at pixel (r, c)
-    np.testing.assert_allclose(project(d1[5 * 16 + 3], K), [3 + PIXEL_CENTER_OFFSET, 5 + PIXEL_CENTER_OFFSET])
+    np.testing.assert_allclose(project(d1[5 * 16 + 3], K), [3, 5])
 
 
 def test_empty_scene_and_miss():

@@ -1,7 +1,8 @@
 """Pinhole camera (OpenCV convention): projection, back-projection, depth maps to point clouds.
 
 Camera frame: x right, y down, z forward (metres). Image: ``u`` = column, ``v`` = row, in pixels, with the
-centre of pixel ``(row r, column c)`` at ``(u, v) = (c, r)`` (OpenCV). Intrinsics
+centre of pixel ``(row r, column c)`` at ``(u, v) = (c, r)`` (OpenCV; the one pixel convention of the project). The
+intrinsics of a pre-processed crop are :attr:`hands.data.depth.CropTransform.K_crop`. Intrinsics
 
     K = [[fx, s,  cx],
          [0,  fy, cy],
@@ -19,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["intrinsics", "project", "unproject", "depth_to_points", "crop_intrinsics"]
+__all__ = ["intrinsics", "project", "unproject", "depth_to_points"]
 
 Array = Any  # numpy.ndarray or torch.Tensor
 
@@ -167,26 +168,3 @@ def depth_to_points(depth: Array, K: Array, return_pixels: bool = False) -> Arra
         uv = rc[:, ::-1].astype(depth.dtype if np.issubdtype(depth.dtype, np.floating) else np.float64)
         pts = unproject(uv, depth[valid].astype(uv.dtype), K)
     return (pts, rc) if return_pixels else pts
-
-
-def crop_intrinsics(K: Array, box: tuple[float, float, float, float], out_size: tuple[int, int]) -> Array:
-    """Intrinsics of a crop-and-resize of an image.
-
-    The crop starts at pixel column ``x0`` and row ``y0`` (the crop's top-left pixel, whose centre is
-    ``(u, v) = (x0, y0)``), is ``w x h`` original pixels large, and is resized to ``out_size = (W, H)`` pixels
-    (e.g. a 334 x 334 RGB crop or a 128 x 128 depth crop). With pixel centres at integer coordinates this is
-    ``u' = (u - x0 + 0.5) W / w - 0.5`` (and likewise for ``v``), i.e. ``K' = A K``.
-
-    Args:
-        K: ``(3, 3)`` or ``(..., 3, 3)``.
-        box: ``(x0, y0, w, h)`` in original pixels (may be fractional).
-        out_size: ``(W, H)`` of the resized crop in pixels.
-
-    Returns:
-        ``(..., 3, 3)`` intrinsics of the crop, same kind as ``K``.
-    """
-    _check_k(K)
-    x0, y0, w, h = box
-    sx, sy = out_size[0] / w, out_size[1] / h
-    a = np.array([[sx, 0.0, sx * (0.5 - x0) - 0.5], [0.0, sy, sy * (0.5 - y0) - 0.5], [0.0, 0.0, 1.0]])
-    return _like(a, K) @ K

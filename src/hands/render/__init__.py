@@ -20,7 +20,6 @@ from hands.render.attributes import (
 )
 from hands.render.raycast import (
     BACKENDS,
-    PIXEL_CENTER_OFFSET,
     RenderBuffers,
     available_backends,
     camera_rays,
@@ -33,7 +32,6 @@ _TORCH = ("interpolate_torch", "ray_triangle_torch", "render_depth_torch", "text
 
 __all__ = [
     "BACKENDS",
-    "PIXEL_CENTER_OFFSET",
     "RenderBuffers",
     "available_backends",
     "bilinear_sample",

@@ -20,8 +20,6 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from hands.render.raycast import PIXEL_CENTER_OFFSET
-
 
 def _batched(x: torch.Tensor, ndim: int, name: str) -> tuple[torch.Tensor, bool]:
     """Add a batch dimension if ``x`` has ``ndim`` dims; return it and whether it was added."""
@@ -77,8 +75,8 @@ def _pixel_rays(
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Ray origins and directions (z component 1) of the pixels ``(row, col)`` of images ``batch``."""
     k = K.index_select(0, batch)  # (P, 3, 3)
-    u = col.to(K.dtype) + PIXEL_CENTER_OFFSET
-    v = row.to(K.dtype) + PIXEL_CENTER_OFFSET
+    u = col.to(K.dtype)
+    v = row.to(K.dtype)
     # K^-1 [u, v, 1] for K = [[fx, s, cx], [0, fy, cy], [0, 0, 1]]
     y = (v - k[:, 1, 2]) / k[:, 1, 1]
     x = (u - k[:, 0, 2] - k[:, 0, 1] * y) / k[:, 0, 0]

@@ -6,12 +6,12 @@ triangle of all meshes in the scene is kept. The BVH query runs in Embree (``emb
 coordinates are then recomputed in float64 by a Moller-Trumbore intersection of the pixel ray with that
 triangle, exactly as the differentiable path in :mod:`hands.render.differentiable` does it in torch.
 
-Pixel convention (the same as :mod:`hands.models.camera` and OpenCV): the centre of pixel
+Pixel convention (the one of the project: :mod:`hands.models.camera`, :mod:`hands.data.depth`,
+:mod:`hands.data.quadtree`, OpenCV): the centre of pixel
 ``(row r, column c)`` is at ``(u, v) = (c, r)``, where a camera-frame point ``(x, y, z)`` projects to
 ``u = fx x / z + s y / z + cx``, ``v = fy y / z + cy`` (``hands.models.camera.project``); the pixel covers
 ``[c - 0.5, c + 0.5) x [r - 0.5, r + 0.5)`` and its ray passes through its centre. A point projecting to
-``u = 10.7`` therefore falls into column ``round(10.7) = 11``. ``PIXEL_CENTER_OFFSET`` is the one place that
-fixes this (``0.5`` would give the OpenGL-style centres ``(c + 0.5, r + 0.5)``).
+``u = 10.7`` therefore falls into column ``floor(10.7 + 0.5) = 11``.
 """
 
 from __future__ import annotations
@@ -24,9 +24,6 @@ from dataclasses import dataclass
 import numpy as np
 
 BACKENDS = ("auto", "embree", "trimesh", "numpy")
-
-# Pixel (row r, column c) has its centre at (u, v) = (c + PIXEL_CENTER_OFFSET, r + PIXEL_CENTER_OFFSET).
-PIXEL_CENTER_OFFSET = 0.0
 
 # Rays within ~1e-12 rad of a triangle's plane (or degenerate triangles) are not a hit.
 _PARALLEL_EPS = 1e-12
@@ -99,8 +96,8 @@ def check_intrinsics(K: np.ndarray) -> np.ndarray:
 @functools.lru_cache(maxsize=32)
 def _camera_rays_cached(k_bytes: bytes, width: int, height: int, orthographic: bool) -> tuple[np.ndarray, np.ndarray]:
     K = np.frombuffer(k_bytes, dtype=np.float64).reshape(3, 3)
-    u = np.arange(width, dtype=np.float64) + PIXEL_CENTER_OFFSET
-    v = np.arange(height, dtype=np.float64) + PIXEL_CENTER_OFFSET
+    u = np.arange(width, dtype=np.float64)
+    v = np.arange(height, dtype=np.float64)
     uu, vv = np.meshgrid(u, v, indexing="xy")
     pix = np.stack([uu.ravel(), vv.ravel(), np.ones(width * height)], axis=1)  # (H*W, 3)
     xy1 = pix @ np.linalg.inv(K).T  # K^-1 [u, v, 1]^T: a point on the plane z = 1
@@ -268,8 +265,8 @@ def _project(vertices: np.ndarray, K: np.ndarray, orthographic: bool) -> tuple[n
 
 def _pixel_box(uv: np.ndarray, width: int, height: int) -> tuple[int, int, int, int]:
     """Conservative (1 px margin) column/row range ``c0, c1, r0, r1`` of pixel centres inside a 2D box."""
-    c0, r0 = np.floor(uv.min(0) - PIXEL_CENTER_OFFSET).astype(np.int64) - 1
-    c1, r1 = np.ceil(uv.max(0) - PIXEL_CENTER_OFFSET).astype(np.int64) + 1
+    c0, r0 = np.floor(uv.min(0)).astype(np.int64) - 1
+    c1, r1 = np.ceil(uv.max(0)).astype(np.int64) + 1
     return max(c0, 0), min(c1, width - 1), max(r0, 0), min(r1, height - 1)
 
 
@@ -314,10 +311,10 @@ def _first_hit_raster(
     uv, ok = _project(vertices, K, orthographic)
     tri_uv, tri_ok = uv[faces], ok[faces].all(1)  # (F, 3, 2), (F,)
     # pixel centres inside each face's projected bounding box (+- 1e-9 px: the float64 test below is exact)
-    c0 = np.ceil(tri_uv[..., 0].min(1) - PIXEL_CENTER_OFFSET - 1e-9).astype(np.int64)
-    c1 = np.floor(tri_uv[..., 0].max(1) - PIXEL_CENTER_OFFSET + 1e-9).astype(np.int64)
-    r0 = np.ceil(tri_uv[..., 1].min(1) - PIXEL_CENTER_OFFSET - 1e-9).astype(np.int64)
-    r1 = np.floor(tri_uv[..., 1].max(1) - PIXEL_CENTER_OFFSET + 1e-9).astype(np.int64)
+    c0 = np.ceil(tri_uv[..., 0].min(1) - 1e-9).astype(np.int64)
+    c1 = np.floor(tri_uv[..., 0].max(1) + 1e-9).astype(np.int64)
+    r0 = np.ceil(tri_uv[..., 1].min(1) - 1e-9).astype(np.int64)
+    r1 = np.floor(tri_uv[..., 1].max(1) + 1e-9).astype(np.int64)
     # faces reaching behind a pinhole camera project without bound: test them against every pixel
     c0, r0 = np.where(tri_ok, np.maximum(c0, 0), 0), np.where(tri_ok, np.maximum(r0, 0), 0)
     c1, r1 = (

@@ -14,7 +14,6 @@ Keypoint subsets (project order: wrist, thumb, index, middle, ring, pinky, base.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
@@ -121,16 +120,3 @@ def frames_figure(
     fig.savefig(path, dpi=100)
     plt.close(fig)
     return path
-
-
-def summarize_terms(values: dict[str, Any]) -> dict[str, float]:
-    """Keep the finite float entries of a dict (for logging loss terms as metrics)."""
-    out = {}
-    for key, value in values.items():
-        try:
-            v = float(value)
-        except (TypeError, ValueError):
-            continue
-        if np.isfinite(v):
-            out[key] = v
-    return out
