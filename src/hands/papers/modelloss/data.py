@@ -19,8 +19,8 @@ import numpy as np
 
 from hands.data.depth import CROP_SIZE
 from hands.errors import HandsError
-from hands.papers.modelloss.depthset import DepthSet, quantize_dmm
-from hands.papers.modelloss.synthetic import _cached, fingerprint, handid_like, him_like, nyu_like
+from hands.papers.modelloss.depthset import DepthSet, cached_depthset, quantize_dmm
+from hands.papers.modelloss.synthetic import fingerprint, handid_like, him_like, nyu_like
 
 __all__ = ["NYU_TEST_SUBJECT_SPLIT", "ModellossData", "load_data", "nyu_from_folder"]
 
@@ -195,4 +195,4 @@ def nyu_from_folder(
         ds.check()
         return ds
 
-    return _cached(cache_dir, fp, build)
+    return cached_depthset(cache_dir, fp, build)

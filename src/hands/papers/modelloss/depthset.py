@@ -26,15 +26,18 @@ The arrays of a set are read-only: sets are shared between the rows of one invoc
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, fields, replace
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from hands.data.cache import cached
 from hands.data.depth import CUBE_MM, normalize_depth
 
-__all__ = ["ARRAYS", "DEPTH_STEP_MM", "SOURCES", "DepthSet", "concat", "mdpc_of", "point_clouds", "quantize_dmm"]
+__all__ = ["ARRAYS", "DEPTH_STEP_MM", "SOURCES", "DepthSet", "cached_depthset", "concat", "mdpc_of", "point_clouds",
+           "quantize_dmm"]  # fmt: skip
 
 SOURCES = ("nyu", "handid", "him")  # index = the batch's ``source`` id
 DEPTH_STEP_MM = 0.1  # depth is stored (and generated) on this grid: uint16 tenths of a millimetre
@@ -167,6 +170,20 @@ class DepthSet:
         ds = cls(**{name: arrays[name] for name in ARRAYS}, source=str(arrays["source"]), fingerprint=fp)
         ds.check()
         return ds
+
+
+def cached_depthset(cache_dir: str | Path | None, fp: str, build: Callable[[], DepthSet]) -> DepthSet:
+    """The set of fingerprint ``fp`` through :func:`hands.data.cache.cached` (memory, then ``cache_dir``, then built).
+
+    Args:
+        cache_dir: the cache folder (None: memory only).
+        fp: the set's fingerprint.
+        build: makes the set.
+
+    Returns:
+        the (shared, read-only) :class:`DepthSet`.
+    """
+    return cached(cache_dir, fp, build, DepthSet.to_arrays, DepthSet.from_arrays, (*ARRAYS, "source"))
 
 
 def normalize_batch(depth_mm: np.ndarray, centre_z_m: np.ndarray, cube_mm: float = CUBE_MM) -> np.ndarray:

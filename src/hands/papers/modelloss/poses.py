@@ -1,4 +1,4 @@
-"""Pose and viewpoint sampling for the synthetic depth datasets (:mod:`hands.data.synthetic_depth`).
+"""Pose and viewpoint sampling for the chapter-4 synthetic depth datasets (:mod:`hands.papers.modelloss.synthetic`).
 
 Articulations are drawn from a mixture of gesture classes rather than uniformly inside the joint limits
 (uniform sampling gives mostly implausible, extreme hands). Every finger gets a *curl* ``c in [0, 1]``; the

@@ -43,12 +43,11 @@ from typing import Any
 
 import numpy as np
 
-from hands.data.cache import cached
 from hands.data.cache import fingerprint as _fingerprint
 from hands.data.depth import CROP_SIZE, CUBE_MM, crop_transform, kinect_noise, lift_annotations
 from hands.data.nyu import LAB_6, keypoints21_to_nyu36
 from hands.papers.modelloss import poses as _poses
-from hands.papers.modelloss.depthset import ARRAYS, DEPTH_STEP_MM, DepthSet, quantize_dmm
+from hands.papers.modelloss.depthset import DEPTH_STEP_MM, DepthSet, cached_depthset, quantize_dmm
 
 __all__ = [
     "GENERATOR_VERSION",
@@ -87,10 +86,6 @@ HIM_BIAS_MM = {"h_dorsal": 30.0, "h_flex": 10.0, "h_0": 10.0}
 def fingerprint(generator: str, **params: Any) -> str:
     """:func:`hands.data.cache.fingerprint` of a generator of this module (at :data:`GENERATOR_VERSION`)."""
     return _fingerprint(generator, GENERATOR_VERSION, **params)
-
-
-def _cached(cache_dir: str | Path | None, fp: str, build: Any) -> DepthSet:
-    return cached(cache_dir, fp, build, DepthSet.to_arrays, DepthSet.from_arrays, (*ARRAYS, "source"))
 
 
 def _intrinsics(fx: float, fy: float, cx: float, cy: float) -> np.ndarray:
@@ -435,7 +430,7 @@ def nyu_like(
         raise ValueError(f"split must be 'train' or 'test', got {split!r}")
     fp = fingerprint("nyu_like", n=n, seed=int(seed), split=split, noise=bool(noise), model=_model_id(hand_model))
     ids, betas, seq = _nyu_subjects(seed, split)
-    return _cached(cache_dir, fp, lambda: _generate(_NYU_SPEC, n, seq, ids, betas, noise, str(hand_model), fp))
+    return cached_depthset(cache_dir, fp, lambda: _generate(_NYU_SPEC, n, seq, ids, betas, noise, str(hand_model), fp))
 
 
 def handid_like(
@@ -475,7 +470,7 @@ def handid_like(
     )  # fmt: skip
     seq = np.random.SeedSequence([int(seed), 2])
     ids, betas = _drawn_subjects(seed, 2, n_subjects, first_id=3)
-    return _cached(
+    return cached_depthset(
         cache_dir,
         fp,
         lambda: _generate(_HANDID_SPEC, n, seq, ids, betas, noise, str(hand_model), fp, annotation_noise_px),
@@ -522,7 +517,7 @@ def him_like(
     )  # fmt: skip
     seq = np.random.SeedSequence([int(seed), 3, 0 if split == "train" else 1])
     ids, betas = _drawn_subjects(seed, 3, n_subjects, first_id=100)
-    return _cached(
+    return cached_depthset(
         cache_dir, fp, lambda: _generate(_HIM_SPEC, n, seq, ids, betas, noise, str(hand_model), fp, him_bias=bias)
     )
 
