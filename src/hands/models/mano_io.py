@@ -22,9 +22,12 @@ import _compat_pickle
 import hashlib
 import io
 import logging
+import math
 import pickle
+import stat
 import warnings
 import zipfile
+import zlib
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
@@ -37,8 +40,11 @@ from hands.models.keypoints import MANO_FINGERTIP_IDS, derive_fingertip_ids
 __all__ = [
     "BUILTIN_ASSET",
     "CORE_KEYS",
+    "ENTRY_SHAPES",
     "EXTRA_KEYS",
     "HandModelData",
+    "MAX_FILE_BYTES",
+    "MAX_SIZES",
     "detect_left_shapedirs_bug",
     "hand_model_id",
     "load_hand_model_data",
@@ -175,7 +181,87 @@ def _arrays_id(arrays: dict[str, np.ndarray | None]) -> str:
 
 
 # --------------------------------------------------------------------------------------------------------------
+# Size limits: every entry's shape is checked against these before its data is read or rebuilt
+
+#: Largest sizes the loader accepts: vertices ``V``, shape directions ``K``, faces ``F``, pose components ``N``,
+#: UV vertices ``T`` and spheres ``S`` (MANO: 778, 10, 1538, 45; a file beyond them is refused, not loaded).
+MAX_SIZES = {"V": 100_000, "K": 1_000, "F": 400_000, "N": 45, "T": 400_000, "S": 10_000}
+#: Expected shape of every entry the loader reads: letters are the sizes of :data:`MAX_SIZES` (the same letter
+#: is the same size throughout a file), ``()`` is a 0-d string.
+ENTRY_SHAPES: dict[str, tuple[int | str, ...]] = {
+    "v_template": ("V", 3),
+    "shapedirs": ("V", 3, "K"),
+    "posedirs": ("V", 3, 9 * (N_JOINTS - 1)),
+    "J_regressor": (N_JOINTS, "V"),
+    "weights": ("V", N_JOINTS),
+    "kintree_table": (2, N_JOINTS),
+    "f": ("F", 3),
+    "hands_components": ("N", 3 * (N_JOINTS - 1)),
+    "hands_mean": (3 * (N_JOINTS - 1),),
+    "fingertip_ids": (5,),
+    "uv_coords": ("T", 2),
+    "uv_faces": ("F", 3),
+    "sphere_centers": ("S", 3),
+    "sphere_radii": ("S",),
+    "sphere_joints": ("S",),
+    "dense_embedding": ("V", 3),
+    "dense_colors": ("V", 3),
+    "vertex_part": ("V",),
+    "generator_version": (),
+    "side": (),
+}
+MAX_FILE_BYTES = 2**30  # 1 GiB: a 100k-vertex model in float64 is ~0.4 GB
+_MAX_STRING = 256  # characters of a 0-d string entry
+_BOMB_BYTES, _BOMB_RATIO = 64 * 2**20, 200  # an .npz member above 64 MiB may not compress more than 200:1
+
+
+def _cap(key: str) -> int:
+    """Most elements entry ``key`` can have (any entry of a pickle: the largest, ``posedirs``)."""
+    spec = ENTRY_SHAPES.get(key, ENTRY_SHAPES["posedirs"])
+    return math.prod(MAX_SIZES[s] if isinstance(s, str) else s for s in spec)
+
+
+_MAX_ELEMENTS = max(_cap(k) for k in ENTRY_SHAPES)
+
+
+def _shape_text(shape: tuple) -> str:
+    return "(" + ", ".join(str(s) for s in shape) + ("," if len(shape) == 1 else "") + ")"
+
+
+def _check_shape(path: Path, key: str, shape: tuple[int, ...], sizes: dict[str, int] | None = None) -> None:
+    """Check a declared shape against :data:`ENTRY_SHAPES` and :data:`MAX_SIZES` (nothing is allocated).
+
+    Args:
+        path: the file (for the message).
+        key: entry name.
+        shape: its declared shape.
+        sizes: sizes bound so far (``{"V": 778, ...}``), updated with this entry's; None: limits only.
+
+    Raises:
+        ModelFileError: wrong number of dimensions, a size over its limit, or one that contradicts ``sizes``.
+    """
+    spec = ENTRY_SHAPES[key]
+    if len(shape) != len(spec):
+        raise ModelFileError(f"{path}: {key}: expected a {len(spec)}-d array, got shape {tuple(shape)}")
+    for s, n in zip(spec, shape, strict=True):
+        if isinstance(s, str) and n > MAX_SIZES[s]:
+            raise ModelFileError(
+                f"{path}: {key}: shape {tuple(shape)} is larger than any hand model ({s} <= {MAX_SIZES[s]})"
+            )
+    if sizes is None:
+        return
+    want = tuple(sizes.get(s, s) if isinstance(s, str) else s for s in spec)
+    if any(not isinstance(w, str) and w != n for w, n in zip(want, shape, strict=True)):
+        raise ModelFileError(f"{path}: {key}: expected shape {_shape_text(spec)} = {_shape_text(want)}, got {shape}")
+    sizes.update({s: n for s, n in zip(spec, shape, strict=True) if isinstance(s, str)})
+
+
+# --------------------------------------------------------------------------------------------------------------
 # Restricted unpickling
+
+
+class _Refused(Exception):
+    """A pickle asks for something too large to build; the message says what."""
 
 
 class _Stub:
@@ -211,12 +297,46 @@ def _safe_reconstructor(cls: Any, base: Any, state: Any) -> Any:
     raise pickle.UnpicklingError(f"refuses copyreg._reconstructor for {cls!r}")
 
 
+def _safe_bytearray(source: Any = b"", *args: Any) -> bytearray:
+    """``bytearray`` from bytes or text only: ``bytearray(10**12)`` would allocate a terabyte."""
+    if not isinstance(source, bytes | bytearray | str):
+        raise pickle.UnpicklingError(f"refuses bytearray({type(source).__name__})")
+    return bytearray(source, *args)
+
+
+def _check_array_state(state: Any) -> None:
+    """Refuse an ``ndarray.__setstate__`` state whose shape is larger than any hand model entry."""
+    if not isinstance(state, tuple) or len(state) not in (4, 5):
+        raise pickle.UnpicklingError("malformed numpy array state")
+    shape, dtype, data = state[-4], state[-3], state[-1]
+    if not isinstance(shape, tuple) or not all(isinstance(s, int) and s >= 0 for s in shape):
+        raise pickle.UnpicklingError(f"malformed numpy array shape {shape!r}")
+    n = math.prod(shape)
+    if n > _MAX_ELEMENTS:
+        raise _Refused(f"pickled array of shape {shape} is larger than any hand model entry")
+    if isinstance(dtype, np.dtype) and dtype.hasobject and (not isinstance(data, list) or len(data) != n):
+        raise pickle.UnpicklingError(f"object array of shape {shape} with {type(data).__name__} data")
+
+
 _SPARSE_NAMES = {"csc_matrix", "csr_matrix", "coo_matrix", "csc_array", "csr_array", "coo_array"}
-_SAFE_BUILTINS = {"set", "frozenset", "object", "slice", "complex", "bytearray", "list", "tuple", "dict"}
+_SAFE_BUILTINS = {"set", "frozenset", "object", "slice", "complex", "list", "tuple", "dict"}
 
 
-class _RestrictedUnpickler(pickle.Unpickler):
-    """Unpickler whose ``find_class`` only hands out numpy reconstruction helpers and inert stubs."""
+class _RestrictedUnpickler(pickle._Unpickler):
+    """Unpickler whose ``find_class`` only hands out numpy reconstruction helpers and inert stubs.
+
+    It is the pure-python unpickler so that every numpy array's state (its shape) is checked before
+    numpy allocates it (``BUILD``).
+    """
+
+    dispatch = dict(pickle._Unpickler.dispatch)
+
+    def load_build(self) -> None:
+        if len(self.stack) >= 2 and isinstance(self.stack[-2], np.ndarray):
+            _check_array_state(self.stack[-1])
+        pickle._Unpickler.load_build(self)
+
+    dispatch[pickle.BUILD[0]] = load_build
 
     def find_class(self, module: str, name: str) -> Any:
         if (module, name) in _compat_pickle.NAME_MAPPING:  # python-2 names (what fix_imports would do)
@@ -237,6 +357,8 @@ class _RestrictedUnpickler(pickle.Unpickler):
             return _codecs.encode
         if module == "copyreg" and name == "_reconstructor":
             return _safe_reconstructor
+        if module == "builtins" and name == "bytearray":
+            return _safe_bytearray
         if module == "builtins" and name in _SAFE_BUILTINS:
             return getattr(__import__("builtins"), name)
         if (module == "chumpy" or module.startswith("chumpy.")) and name.isidentifier():
@@ -246,65 +368,107 @@ class _RestrictedUnpickler(pickle.Unpickler):
         raise pickle.UnpicklingError(f"refuses to load {module}.{name}")
 
 
-def _sparse_to_dense(stub: _Stub) -> np.ndarray:
-    st = stub.state if isinstance(stub.state, dict) else {}
-    shape = st.get("_shape", st.get("shape"))
-    if shape is None or "data" not in st:
-        raise ValueError(f"scipy.sparse {stub._name} without shape/data")
-    shape = tuple(int(s) for s in shape)
-    data = np.asarray(st["data"], dtype=np.float64).ravel()
-    out = np.zeros(shape, dtype=np.float64)
-    if stub._name.startswith("coo"):
-        rows, cols = st["coords"] if "coords" in st else (st["row"], st["col"])
-    else:
-        indptr = np.asarray(st["indptr"], dtype=np.int64)
-        major = np.repeat(np.arange(len(indptr) - 1), np.diff(indptr))
-        minor = np.asarray(st["indices"], dtype=np.int64)
-        rows, cols = (major, minor) if stub._name.startswith("csr") else (minor, major)
-    np.add.at(out, (np.asarray(rows, dtype=np.int64), np.asarray(cols, dtype=np.int64)), data)
-    return out
-
-
 _CH_BINARY = {"add": np.add, "subtract": np.subtract, "multiply": np.multiply, "divide": np.divide}
+_MAX_DEPTH = 64
 
 
-def _chumpy_value(stub: _Stub, depth: int = 0) -> np.ndarray:
-    """Plain array value of a pickled chumpy node (its state holds inputs, never the cached result)."""
-    if depth > 64:
-        raise ValueError("chumpy expression too deep")
-    st = stub.state if isinstance(stub.state, dict) else {}
-    name = stub._name
+class _Rebuilder:
+    """Turns one entry's stubs into plain numpy arrays, checking every result's size before allocating it.
 
-    def val(key: str) -> np.ndarray:
-        return np.asarray(_plain(st[key], depth + 1))
+    A pickle can share one object many times (its memo), so a small file can describe a huge expression: the
+    number of visited nodes and every intermediate array are bounded by the entry's :func:`_cap`.
+    """
 
-    if "x" in st and "a" not in st:  # chumpy.ch.Ch and other leaves
-        return val("x")
-    if name == "Reshape":
-        return val("a").reshape(st["newshape"])
-    if name == "transpose":
-        return np.transpose(val("a"), st.get("axes"))
-    if name == "Select":
-        r = val("a").ravel()[np.asarray(st["idxs"])]
-        return r.reshape(st["preferred_shape"]) if "preferred_shape" in st else r
-    if name == "Concatenate":
-        return np.concatenate([val(t) for t in st["dterms"]], axis=st["axis"])
-    if name in _CH_BINARY:
-        return _CH_BINARY[name](val("a"), val("b"))
-    if name == "negative":
-        return -val("a")
-    raise ValueError(f"chumpy object {stub._module}.{name} cannot be rebuilt without chumpy")
+    def __init__(self, path: Path, key: str) -> None:
+        self.path, self.key = path, key
+        self.cap = _cap(key)
+        self.budget = 2 * self.cap + 10_000  # nodes (list items, stubs) that rebuilding may visit
 
+    def _room(self, shape: tuple[int, ...]) -> None:
+        if math.prod(shape) > self.cap:
+            raise ModelFileError(
+                f"{self.path}: {self.key}: rebuilding it would make an array of shape {tuple(shape)}, "
+                "larger than any hand model"
+            )
 
-def _plain(obj: Any, depth: int = 0) -> Any:
-    """Replace stubs by plain numpy arrays (recursively through lists/tuples)."""
-    if isinstance(obj, _Stub):
-        if obj._module.startswith("scipy.sparse"):
-            return _sparse_to_dense(obj)
-        return _chumpy_value(obj, depth)
-    if isinstance(obj, list | tuple):
-        return type(obj)(_plain(o, depth + 1) for o in obj)
-    return obj
+    def _visit(self, n: int, depth: int) -> None:
+        self.budget -= n
+        if self.budget < 0 or depth > _MAX_DEPTH:
+            raise ModelFileError(f"{self.path}: {self.key}: entry is nested too deeply or shares too many parts")
+
+    def plain(self, obj: Any, depth: int = 0) -> Any:
+        """Replace stubs by plain numpy arrays (recursively through lists/tuples)."""
+        if isinstance(obj, _Stub):
+            self._visit(1, depth)
+            if obj._module.startswith("scipy.sparse"):
+                return self.sparse(obj)
+            return self.chumpy(obj, depth)
+        if isinstance(obj, list | tuple):
+            self._visit(len(obj) + 1, depth)
+            return type(obj)(self.plain(o, depth + 1) for o in obj)
+        if isinstance(obj, np.ndarray):
+            self._room(obj.shape)
+        return obj
+
+    def sparse(self, stub: _Stub) -> np.ndarray:
+        st = stub.state if isinstance(stub.state, dict) else {}
+        shape = st.get("_shape", st.get("shape"))
+        if shape is None or "data" not in st:
+            raise ValueError(f"scipy.sparse {stub._name} without shape/data")
+        shape = tuple(int(s) for s in shape)
+        if len(shape) != 2 or min(shape) < 0:
+            raise ValueError(f"scipy.sparse {stub._name} with shape {shape}")
+        self._room(shape)
+        data = np.asarray(st["data"], dtype=np.float64).ravel()
+        if stub._name.startswith("coo"):
+            rows, cols = st["coords"] if "coords" in st else (st["row"], st["col"])
+            rows, cols = np.asarray(rows, dtype=np.int64).ravel(), np.asarray(cols, dtype=np.int64).ravel()
+            if not len(rows) == len(cols) == len(data):
+                raise ValueError(f"scipy.sparse {stub._name}: {len(data)} values for {len(rows)} coordinates")
+        else:
+            indptr = np.asarray(st["indptr"], dtype=np.int64).ravel()
+            minor = np.asarray(st["indices"], dtype=np.int64).ravel()
+            n_major = shape[1] if stub._name.startswith("csc") else shape[0]
+            if len(indptr) != n_major + 1 or indptr[0] != 0 or np.any(np.diff(indptr) < 0):
+                raise ValueError(f"scipy.sparse {stub._name}: indptr does not fit shape {shape}")
+            if not indptr[-1] == len(minor) == len(data):
+                raise ValueError(f"scipy.sparse {stub._name}: indptr ends at {indptr[-1]}, {len(data)} values")
+            major = np.repeat(np.arange(n_major), np.diff(indptr))
+            rows, cols = (major, minor) if stub._name.startswith("csr") else (minor, major)
+        out = np.zeros(shape, dtype=np.float64)
+        np.add.at(out, (rows, cols), data)
+        return out
+
+    def chumpy(self, stub: _Stub, depth: int) -> np.ndarray:
+        """Plain array value of a pickled chumpy node (its state holds inputs, never the cached result)."""
+        st = stub.state if isinstance(stub.state, dict) else {}
+        name = stub._name
+
+        def val(key: str) -> np.ndarray:
+            return np.asarray(self.plain(st[key], depth + 1))
+
+        if "x" in st and "a" not in st:  # chumpy.ch.Ch and other leaves
+            return val("x")
+        if name == "Reshape":
+            return val("a").reshape(st["newshape"])
+        if name == "transpose":
+            return np.transpose(val("a"), st.get("axes"))
+        if name == "Select":
+            idxs = np.asarray(st["idxs"])
+            self._room(idxs.shape)
+            r = val("a").ravel()[idxs]
+            return r.reshape(st["preferred_shape"]) if "preferred_shape" in st else r
+        if name == "Concatenate":
+            parts = [val(t) for t in st["dterms"]]
+            self._room((sum(p.size for p in parts),))
+            return np.concatenate(parts, axis=st["axis"])
+        if name in _CH_BINARY:
+            a, b = val("a"), val("b")
+            self._room(np.broadcast_shapes(a.shape, b.shape))
+            return _CH_BINARY[name](a, b)
+        if name == "negative":
+            return -val("a")
+        raise ValueError(f"chumpy object {stub._module}.{name} cannot be rebuilt without chumpy")
 
 
 def _one_line(exc: BaseException) -> str:
@@ -312,9 +476,20 @@ def _one_line(exc: BaseException) -> str:
     return msg[:200]
 
 
-def _read_pickle(path: Path, blob: bytes) -> dict[str, Any]:
+def _missing_keys(path: Path, names: Any) -> None:
+    missing = [k for k in CORE_KEYS if k not in names]
+    if missing:
+        raise ModelFileError(f"{path}: missing key(s) {', '.join(missing)} (not a MANO-format hand model?)")
+
+
+def _read_pickle(path: Path) -> dict[str, Any]:
     try:
+        blob = path.read_bytes()
         obj = _RestrictedUnpickler(io.BytesIO(blob), encoding="latin1").load()
+    except OSError as exc:
+        raise ModelFileError(f"{path}: cannot read hand model file ({_one_line(exc)})") from None
+    except _Refused as exc:
+        raise ModelFileError(f"{path}: {exc}") from None
     except pickle.UnpicklingError as exc:
         if str(exc).startswith("refuses"):
             raise ModelFileError(f"{path}: {exc} (only numpy, scipy.sparse and chumpy arrays are allowed)") from None
@@ -326,16 +501,60 @@ def _read_pickle(path: Path, blob: bytes) -> dict[str, Any]:
     return obj
 
 
-def _read_npz(path: Path, blob: bytes) -> dict[str, Any]:
+def _npy_header(path: Path, zf: zipfile.ZipFile, key: str, info: zipfile.ZipInfo, sizes: dict[str, int]) -> None:
+    """Check one ``.npz`` member from its zip entry and ``.npy`` header alone (no data is decompressed)."""
+    if info.file_size > _BOMB_BYTES and info.file_size > _BOMB_RATIO * max(info.compress_size, 1):
+        ratio = info.file_size // max(info.compress_size, 1)
+        raise ModelFileError(f"{path}: {key}: {info.file_size} bytes compressed {ratio}:1 (a zip bomb?), refused")
+    with zf.open(info) as fp:
+        version = np.lib.format.read_magic(fp)
+        if version == (1, 0):
+            shape, _, dtype = np.lib.format.read_array_header_1_0(fp)
+        elif version == (2, 0):
+            shape, _, dtype = np.lib.format.read_array_header_2_0(fp)
+        else:
+            raise ModelFileError(f"{path}: {key}: unsupported .npy format version {version}")
+        header_bytes = fp.tell()
+    if key in ("side", "generator_version"):
+        if dtype.kind not in "US" or dtype.itemsize > 4 * _MAX_STRING:
+            raise ModelFileError(f"{path}: {key}: expected a short string, got dtype {dtype}")
+    elif dtype.kind not in "biuf":
+        raise ModelFileError(f"{path}: {key}: expected a numeric array, got dtype {dtype}")
+    _check_shape(path, key, shape, sizes)
+    declared = header_bytes + math.prod(shape) * dtype.itemsize
+    if info.file_size != declared:
+        raise ModelFileError(f"{path}: {key}: member holds {info.file_size} bytes, its .npy header {declared}")
+
+
+def _read_npz(path: Path) -> dict[str, Any]:
+    """Entries of an ``.npz`` that the loader knows, each checked from its header before its data is read."""
     try:
-        with np.load(io.BytesIO(blob), allow_pickle=False) as z:
-            return {k: z[k] for k in z.files}
-    except (zipfile.BadZipFile, ValueError, OSError, EOFError, KeyError) as exc:
+        with zipfile.ZipFile(path) as zf:
+            members: dict[str, zipfile.ZipInfo] = {}
+            for info in zf.infolist():
+                if info.filename.endswith(".npy"):
+                    members.setdefault(info.filename[:-4], info)
+            _missing_keys(path, members)
+            known = [k for k in ENTRY_SHAPES if k in members]
+            sizes: dict[str, int] = {}
+            for key in known:
+                _npy_header(path, zf, key, members[key], sizes)
+            out = {}
+            for key in known:
+                with zf.open(members[key]) as fp:
+                    out[key] = np.lib.format.read_array(fp, allow_pickle=False)
+            return out
+    except (zipfile.BadZipFile, ValueError, OSError, EOFError, KeyError, NotImplementedError, zlib.error) as exc:
         raise ModelFileError(f"{path}: corrupt or truncated .npz file ({_one_line(exc)})") from None
 
 
 def read_raw(path: str | Path) -> dict[str, Any]:
     """Read a model file into a dict of raw (unvalidated) entries.
+
+    Only a regular file is read (a device such as ``/dev/zero`` or a FIFO would never end), at most
+    :data:`MAX_FILE_BYTES`. An ``.npz`` member is checked from its header (name, dtype, shape within
+    :data:`MAX_SIZES`, consistent with the others, declared and compressed sizes) before its data is read;
+    members with other names are never decompressed.
 
     Args:
         path: ``.pkl``/``.pickle`` (restricted unpickling) or ``.npz``; other names are sniffed by content.
@@ -344,27 +563,34 @@ def read_raw(path: str | Path) -> dict[str, Any]:
         The file's entries; chumpy/sparse entries are left as stubs until :func:`read_model_arrays`.
 
     Raises:
-        ModelFileError: missing, unreadable, unsafe or corrupt file.
+        ModelFileError: missing, unreadable, unsafe, oversized or corrupt file.
     """
     path = Path(path)
     try:
-        blob = path.read_bytes()
+        st = path.stat()
+        if stat.S_ISREG(st.st_mode):
+            with open(path, "rb") as fh:
+                head = fh.read(4)
     except FileNotFoundError:
         raise ModelFileError(f"{path}: hand model file not found") from None
     except OSError as exc:
         raise ModelFileError(f"{path}: cannot read hand model file ({_one_line(exc)})") from None
-    if not blob:
+    if not stat.S_ISREG(st.st_mode):
+        raise ModelFileError(f"{path}: not a regular file (expected a MANO .pkl or .npz hand model)")
+    if st.st_size == 0:
         raise ModelFileError(f"{path}: empty file, expected a MANO .pkl or .npz hand model")
-    is_zip = blob[:4] == b"PK\x03\x04"
-    looks_pickle = blob[:1] in (b"\x80", b"(", b"}", b"]", b"c")
+    if st.st_size > MAX_FILE_BYTES:
+        raise ModelFileError(f"{path}: {st.st_size / 2**30:.1f} GiB is larger than any hand model file (1 GiB)")
+    is_zip = head == b"PK\x03\x04"
+    looks_pickle = head[:1] in (b"\x80", b"(", b"}", b"]", b"c")
     suffix = path.suffix.lower()
     if suffix == ".npz" or (suffix not in (".pkl", ".pickle") and is_zip):
         if not is_zip:
             raise ModelFileError(f"{path}: not an .npz (zip) file")
-        return _read_npz(path, blob)
+        return _read_npz(path)
     if not looks_pickle:
         raise ModelFileError(f"{path}: not a pickle or .npz file (expected a MANO .pkl or .npz hand model)")
-    return _read_pickle(path, blob)
+    return _read_pickle(path)
 
 
 # --------------------------------------------------------------------------------------------------------------
@@ -373,9 +599,12 @@ def read_raw(path: str | Path) -> dict[str, Any]:
 
 def _entry(raw: dict[str, Any], key: str, path: Path) -> Any:
     try:
-        return _plain(raw[key])
-    except (ValueError, KeyError, TypeError, IndexError) as exc:
+        value = _Rebuilder(path, key).plain(raw[key])
+    except (ValueError, KeyError, TypeError, IndexError, OverflowError) as exc:
         raise ModelFileError(f"{path}: {key}: cannot rebuild array ({_one_line(exc)})") from None
+    if isinstance(value, np.ndarray) and key in ENTRY_SHAPES:
+        _check_shape(path, key, value.shape)
+    return value
 
 
 def _float_array(raw: dict[str, Any], key: str, path: Path, ndim: int) -> np.ndarray:
@@ -433,9 +662,7 @@ def read_model_arrays(path: str | Path) -> dict[str, Any]:
     """
     path = Path(path)
     raw = read_raw(path)
-    missing = [k for k in CORE_KEYS if k not in raw]
-    if missing:
-        raise ModelFileError(f"{path}: missing key(s) {', '.join(missing)} (not a MANO-format hand model?)")
+    _missing_keys(path, raw)
     out: dict[str, Any] = {}
     v = _float_array(raw, "v_template", path, 2)
     _expect_shape(v, (None, 3), "v_template", path, "(V, 3)")
