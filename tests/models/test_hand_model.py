@@ -20,8 +20,8 @@ from hands.models.keypoints import (
     to_interhand,
     to_mano16,
 )
-from hands.models.lbs import batch_rodrigues
 from hands.models.mano_io import BUILTIN_ASSET
+from hands.models.rotations import axis_angle_to_matrix
 
 sys.path.insert(0, str(Path(__file__).parent))
 import synthetic_mano as sm  # noqa: E402
@@ -88,7 +88,7 @@ def test_global_orient_and_transl_rotate_about_the_wrist(files):
     go = torch.tensor([[0.0, 0.0, math.pi / 2]], dtype=D)
     t = torch.tensor([[0.1, -0.2, 0.5]], dtype=D)
     out = model(global_orient=go, transl=t)
-    r = batch_rodrigues(go)[0]
+    r = axis_angle_to_matrix(go)[0]
     j0 = out.rest_joints[0, 0]
     want = (model.v_template - j0) @ r.T + j0 + t
     torch.testing.assert_close(out.vertices[0], want)

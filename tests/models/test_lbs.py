@@ -11,15 +11,16 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
+from hands.models import lbs as lbs_module
 from hands.models.lbs import (
     batch_rigid_transform,
-    batch_rodrigues,
     blend_shapes,
     lbs,
     pose_features,
     skin_vertices,
     vertices2joints,
 )
+from hands.models.rotations import axis_angle_to_matrix
 
 sys.path.insert(0, str(Path(__file__).parent))
 import synthetic_mano as sm  # noqa: E402
@@ -42,7 +43,30 @@ def _run_lbs(t, betas, pose):
     )
 
 
-# ---------------------------------------------------------------- rodrigues
+# ---------------------------------------------------------------- rotations (one Rodrigues: hands.models.rotations)
+
+
+def batch_rodrigues(r: torch.Tensor) -> torch.Tensor:
+    """``(N, 3)`` axis-angle -> ``(N, 3, 3)`` with the formula that :func:`lbs` uses."""
+    return axis_angle_to_matrix(r)
+
+
+def test_lbs_has_no_rodrigues_of_its_own():
+    assert not hasattr(lbs_module, "batch_rodrigues") and not hasattr(lbs_module, "_skew")
+
+
+@pytest.mark.parametrize("scale", [0.0, 1e-7, 2e-3, 5e-3, 0.0099, 0.5, 3.0])
+def test_lbs_rotations_are_exactly_rotations_axis_angle_to_matrix(scale):
+    # the root's LBS transform is its rotation: the same bits as hands.models.rotations gives (old lbs: its own
+    # Taylor branch below 1e-2 rad differed in the last bits)
+    m, t = _model_tensors()
+    torch.manual_seed(3)
+    r = torch.randn(4, 3, dtype=D)
+    r = r / r.norm(dim=1, keepdim=True) * scale
+    pose = torch.zeros(4, 48, dtype=D)
+    pose[:, :3] = r
+    _, _, rel = _run_lbs(t, torch.zeros(4, 10, dtype=D), pose)
+    assert torch.equal(rel[:, 0, :3, :3], axis_angle_to_matrix(r))
 
 
 def test_rodrigues_zero_is_identity_and_90deg_z_is_hand_computed():
@@ -82,6 +106,13 @@ def test_rodrigues_gradcheck(scale):
     assert torch.autograd.gradcheck(batch_rodrigues, (r,), eps=1e-7 if scale < 1e-2 else 1e-6, atol=1e-6)
 
 
+def test_lbs_gradcheck_at_zero_pose():
+    _, t = _model_tensors(dtype=D)
+    pose = torch.zeros(1, 48, dtype=D, requires_grad=True)
+    betas = torch.zeros(1, 10, dtype=D)
+    assert torch.autograd.gradcheck(lambda p: _run_lbs(t, betas, p)[1], (pose,), eps=1e-7, atol=1e-6)
+
+
 def test_rodrigues_float32_agrees_with_float64_and_is_orthonormal():
     r = torch.randn(100, 3, dtype=D) * 2
     r64 = batch_rodrigues(r)
@@ -90,11 +121,6 @@ def test_rodrigues_float32_agrees_with_float64_and_is_orthonormal():
     torch.testing.assert_close(r32.double(), r64, atol=2e-6, rtol=0)
     torch.testing.assert_close(r64 @ r64.transpose(1, 2), torch.eye(3, dtype=D).expand(100, 3, 3))
     torch.testing.assert_close(torch.linalg.det(r64), torch.ones(100, dtype=D))
-
-
-def test_rodrigues_rejects_wrong_shape():
-    with pytest.raises(ValueError, match=r"\(N, 3\)"):
-        batch_rodrigues(torch.zeros(4, 4))
 
 
 # ---------------------------------------------------------------- shapes / joints / features

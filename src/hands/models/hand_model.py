@@ -18,8 +18,9 @@ from torch import nn
 
 from hands.errors import ModelFileError
 from hands.models.keypoints import KP21_FROM_MANO16, TIP_KP21
-from hands.models.lbs import batch_rodrigues, lbs
+from hands.models.lbs import lbs
 from hands.models.mano_io import HandModelData, hand_model_id, load_hand_model_data
+from hands.models.rotations import axis_angle_to_matrix
 
 __all__ = ["HandModel", "HandModelData", "HandOutput", "hand_model_id", "load_hand_model"]
 
@@ -226,7 +227,7 @@ class HandModel(nn.Module):
 
     def rotation_matrices(self, output: HandOutput) -> torch.Tensor:
         """Local joint rotations of an output: ``(B, 16, 3, 3)``."""
-        return batch_rodrigues(output.full_pose.reshape(-1, 3)).reshape(-1, 16, 3, 3)
+        return axis_angle_to_matrix(output.full_pose.reshape(-1, 16, 3))
 
 
 def load_hand_model(

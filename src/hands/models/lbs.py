@@ -8,7 +8,8 @@ Conventions (MANO / SMPL):
     * ``shapedirs`` and ``posedirs`` are stored as ``(V, 3, K)`` and ``(V, 3, P)`` like in the MANO file.
     * The pose feature of joint ``j >= 1`` is ``(R_j - I)`` flattened row-major, so ``P = 9 (J - 1)``.
     * ``parents[0] == -1`` and ``parents[j] < j`` (topologically sorted kinematic tree).
-    * Rotations act on column vectors: ``x' = R x``.
+    * Rotations act on column vectors: ``x' = R x``; axis-angle becomes a matrix by
+      :func:`hands.models.rotations.axis_angle_to_matrix` (the project's one Rodrigues formula).
 """
 
 from __future__ import annotations
@@ -17,9 +18,10 @@ from functools import lru_cache
 
 import torch
 
+from hands.models.rotations import axis_angle_to_matrix
+
 __all__ = [
     "batch_rigid_transform",
-    "batch_rodrigues",
     "blend_shapes",
     "lbs",
     "pose_features",
@@ -27,10 +29,6 @@ __all__ = [
     "transform_mat",
     "vertices2joints",
 ]
-
-# Below this squared angle the Taylor expansions of sin(t)/t and (1-cos t)/t^2 are exact to float64 precision
-# (next term ~ t^6 / 5040 < 2e-16 for t < 1e-2).
-_SMALL_ANGLE_SQ = 1e-4
 
 
 def blend_shapes(betas: torch.Tensor, shapedirs: torch.Tensor) -> torch.Tensor:
@@ -70,44 +68,6 @@ def vertices2joints(j_regressor: torch.Tensor, vertices: torch.Tensor) -> torch.
             f"{tuple(j_regressor.shape)} and {tuple(vertices.shape)}"
         )
     return torch.einsum("jv,bvc->bjc", j_regressor, vertices)
-
-
-def _skew(v: torch.Tensor) -> torch.Tensor:
-    """Cross-product matrix ``[v]_x`` of ``(N, 3)`` vectors -> ``(N, 3, 3)``."""
-    x, y, z = v.unbind(-1)
-    o = torch.zeros_like(x)
-    return torch.stack([o, -z, y, z, o, -x, -y, x, o], dim=-1).reshape(-1, 3, 3)
-
-
-def batch_rodrigues(rot_vecs: torch.Tensor) -> torch.Tensor:
-    """Axis-angle vectors to rotation matrices (Rodrigues' formula).
-
-    ``R = I + a(t) [r]_x + b(t) [r]_x^2`` with ``t = |r|``, ``a = sin t / t`` and ``b = (1 - cos t) / t^2``,
-    written in the unnormalised vector ``r`` so that values and gradients are exact at and near ``r = 0``
-    (Taylor series below ``t = 1e-2``; no epsilon is added to the angle).
-
-    Args:
-        rot_vecs: ``(N, 3)`` axis-angle vectors, angle = norm in radians.
-
-    Returns:
-        ``(N, 3, 3)`` rotation matrices.
-    """
-    if rot_vecs.dim() != 2 or rot_vecs.shape[1] != 3:
-        raise ValueError(f"batch_rodrigues expects (N, 3) axis-angle vectors, got {tuple(rot_vecs.shape)}")
-    theta_sq = (rot_vecs * rot_vecs).sum(-1)
-    small = theta_sq < _SMALL_ANGLE_SQ
-    # Safe argument for the large-angle branch so that its (unused) gradient stays finite at 0.
-    theta = torch.sqrt(torch.where(small, torch.ones_like(theta_sq), theta_sq))
-    half = 0.5 * theta
-    a_large = torch.sin(theta) / theta
-    b_large = 2.0 * (torch.sin(half) / theta) ** 2  # == (1 - cos t) / t^2, without cancellation
-    a_small = 1.0 - theta_sq / 6.0 + theta_sq * theta_sq / 120.0
-    b_small = 0.5 - theta_sq / 24.0 + theta_sq * theta_sq / 720.0
-    a = torch.where(small, a_small, a_large)[:, None, None]
-    b = torch.where(small, b_small, b_large)[:, None, None]
-    k = _skew(rot_vecs)
-    eye = torch.eye(3, dtype=rot_vecs.dtype, device=rot_vecs.device).expand_as(k)
-    return eye + a * k + b * torch.bmm(k, k)
 
 
 def pose_features(rot_mats: torch.Tensor) -> torch.Tensor:
@@ -253,7 +213,7 @@ def lbs(
     if pose2rot:
         if pose.dim() != 2 or pose.shape != (b, 3 * n_joints):
             raise ValueError(f"lbs expects pose (B, {3 * n_joints}) = ({b}, {3 * n_joints}), got {tuple(pose.shape)}")
-        rot_mats = batch_rodrigues(pose.reshape(-1, 3)).reshape(b, n_joints, 3, 3)
+        rot_mats = axis_angle_to_matrix(pose.reshape(b, n_joints, 3))  # Rodrigues, exact at 0
     else:
         if pose.shape != (b, n_joints, 3, 3):
             raise ValueError(f"lbs expects rotations ({b}, {n_joints}, 3, 3), got {tuple(pose.shape)}")
