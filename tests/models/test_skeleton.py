@@ -327,3 +327,15 @@ def test_left_skeleton_mirrors_right(skel):
     theta = skel.sample_articulation(4, torch.Generator().manual_seed(9))
     mirror = torch.tensor([-1.0, 1.0, 1.0], dtype=D)
     assert torch.allclose(left(theta).keypoints, skel(theta).keypoints * mirror, atol=1e-9)
+
+
+def test_joint_rotations_are_the_one_rodrigues_of_rotations():
+    # the skeleton's fixed-axis joint rotations are hands.models.rotations.axis_angle_to_matrix (bit for bit),
+    # not a second Rodrigues formula
+    from hands.models.rotations import axis_angle_to_matrix
+    from hands.models.skeleton import _axis_rotation
+
+    torch.manual_seed(0)
+    axes = torch.nn.functional.normalize(torch.randn(15, 3, dtype=torch.float64), dim=1)
+    angles = torch.cat([torch.zeros(1, 15), 1e-3 * torch.randn(1, 15), torch.randn(2, 15)]).double()
+    assert torch.equal(_axis_rotation(axes, angles), axis_angle_to_matrix(axes * angles[..., None]))

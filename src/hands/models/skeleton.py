@@ -46,11 +46,11 @@ from torch import Tensor
 from hands.errors import ModelFileError
 from hands.models.keypoints import BONES, FINGERS, KEYPOINT_NAMES, KP21_FROM_MANO16
 from hands.models.rotations import (
+    axis_angle_to_matrix,
     axis_angle_to_quaternion,
     euler_to_matrix,
     matrix_to_axis_angle,
     quaternion_to_axis_angle,
-    skew,
 )
 
 __all__ = [
@@ -197,7 +197,7 @@ def joint_limit_energy(theta: Tensor, lower: Tensor, upper: Tensor) -> Tensor:
 
 
 def _axis_rotation(axes: Tensor, angles: Tensor) -> Tensor:
-    """Rotations about fixed unit axes: ``R = I + sin(t) K + (1 - cos t) K^2`` (Rodrigues).
+    """Rotations about fixed unit axes (:func:`hands.models.rotations.axis_angle_to_matrix` of ``t a``).
 
     Args:
         axes: ``(N, 3)`` unit axes.
@@ -206,12 +206,7 @@ def _axis_rotation(axes: Tensor, angles: Tensor) -> Tensor:
     Returns:
         ``(B, N, 3, 3)``.
     """
-    k = skew(axes)  # (N, 3, 3)
-    k2 = k @ k
-    eye = torch.eye(3, dtype=angles.dtype, device=angles.device)
-    s = torch.sin(angles)[..., None, None]
-    c = (1.0 - torch.cos(angles))[..., None, None]
-    return eye + s * k + c * k2
+    return axis_angle_to_matrix(axes * angles[..., None])
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
