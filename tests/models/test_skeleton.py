@@ -12,14 +12,13 @@ import torch
 
 from hands.errors import ModelFileError
 from hands.models import load_hand_model
-from hands.models.keypoints import BONES
+from hands.models.keypoints import BONES, bone_lengths
 from hands.models.rotations import euler_to_matrix
 from hands.models.skeleton import (
     DOF_NAMES,
     JOINT_LIMITS_DEG,
     BoneLengthPCA,
     Skeleton,
-    bone_lengths_from_keypoints,
     joint_limit_energy,
 )
 
@@ -160,7 +159,7 @@ def test_bone_lengths_and_frames(skel):
     theta[:, :3] = torch.randn(6, 3, generator=g, dtype=D)
     lengths = skel.rest_lengths * (0.8 + 0.4 * torch.rand(6, 20, generator=g, dtype=D))
     out = skel(theta, lengths)
-    assert torch.allclose(bone_lengths_from_keypoints(out.keypoints), lengths, atol=1e-12)
+    assert torch.allclose(bone_lengths(out.keypoints), lengths, atol=1e-12)
     rot = out.joint_frames[:, :, :3, :3]
     eye = torch.eye(3, dtype=D).expand_as(rot)
     assert torch.allclose(rot.transpose(-1, -2) @ rot, eye, atol=1e-12)
@@ -243,7 +242,7 @@ def test_bone_pca_of_model(model, skel):
     # fresh shape samples have ~unit variance coefficients (E_bone = |alpha|^2 is the N(0, I) prior)
     betas = torch.randn(1000, model.n_betas, generator=torch.Generator().manual_seed(99), dtype=D)
     with torch.no_grad():
-        alpha = pca.coefficients(bone_lengths_from_keypoints(model(betas=betas).keypoints))
+        alpha = pca.coefficients(bone_lengths(model(betas=betas).keypoints))
     std = alpha[:, :6].std(0)
     assert ((std > 0.9) & (std < 1.1)).all(), std
 

@@ -43,6 +43,7 @@ from pathlib import Path
 import numpy as np
 
 from hands.errors import DataError
+from hands.models.keypoints import ALL_21, KEYPOINT_SUBSETS, LAB_6, MATCH_11, UNLAB_15  # noqa: F401 (re-exported)
 
 NYU_FX, NYU_FY, NYU_CX, NYU_CY = 588.03, 587.07, 320.0, 240.0
 NYU_IMAGE_SHAPE = (480, 640)  # (H, W)
@@ -81,20 +82,9 @@ def _nyu_to_21() -> np.ndarray:
 
 NYU_TO_21 = _nyu_to_21()  # (21, 36): keypoints21 = NYU_TO_21 @ joints36 (All-21)
 
-# Keypoint subsets of thesis Figure 4.4, as indices into the 21 keypoints.
-ALL_21 = tuple(range(21))
-LAB_6 = (0, 4, 8, 12, 16, 20)  # wrist + 5 fingertips (supervised)
-UNLAB_15 = tuple(i for i in ALL_21 if i not in LAB_6)
-# NYU_EVAL_14 without the three palm points, in 21-keypoint indices: pinky/ring/middle/index tip and PIP,
-# thumb tip, IP, MCP.
+# NYU_EVAL_14 without the three palm points: pinky/ring/middle/index tip and PIP, thumb tip, IP, MCP; in the
+# 21 keypoints they are hands.models.keypoints.MATCH_11 (keypoint subsets of Figure 4.4 have their home there).
 MATCH_11_NYU = (0, 3, 6, 9, 12, 15, 18, 21, 24, 25, 27)
-MATCH_11 = tuple(sorted(int(np.flatnonzero(NYU_TO_21[:, j])[0]) for j in MATCH_11_NYU))
-KEYPOINT_SUBSETS: dict[str, tuple[int, ...]] = {
-    "Match-11": MATCH_11,
-    "All-21": ALL_21,
-    "Lab-6": LAB_6,
-    "Unlab-15": UNLAB_15,
-}
 
 
 def nyu_intrinsics() -> np.ndarray:

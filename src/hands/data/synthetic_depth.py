@@ -68,6 +68,7 @@ import numpy as np
 from hands.data import _poses
 from hands.data.depth import CROP_SIZE, CUBE_MM, crop_transform, kinect_noise, lift_annotations, normalize_depth
 from hands.errors import DataError
+from hands.models.keypoints import LAB_6
 
 __all__ = [
     "DepthSet",
@@ -95,7 +96,6 @@ __all__ = [
 # Bump when the output of any generator changes (it is part of every fingerprint, so caches are rebuilt).
 GENERATOR_VERSION = "synthetic-depth-1"
 SOURCES = ("nyu", "handid", "him")  # index = the batch's ``source`` id
-LAB_6 = (0, 4, 8, 12, 16, 20)  # wrist + 5 fingertips (as hands.data.nyu.LAB_6)
 DEPTH_STEP_MM = 0.1  # depth_mm is stored (and generated) on this grid
 
 NYU_K = (588.03, 587.07, 320.0, 240.0)  # hands.data.nyu intrinsics (fx, fy, cx, cy), 640 x 480

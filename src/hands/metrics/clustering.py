@@ -18,31 +18,9 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from hands.metrics._utils import as_f64
+from hands.models.keypoints import KEYPOINT_PARENTS, bone_lengths  # the hand's tree and bones have one home
 
 __all__ = ["KEYPOINT_PARENTS", "bone_lengths", "cluster_f1", "kmeans_subject_f1"]
-
-# Parent of each keypoint in the hands 21-keypoint order (wrist, thumb 1-4, index 5-8, middle 9-12,
-# ring 13-16, pinky 17-20); bone b connects keypoint b + 1 to its parent (20 bones).
-KEYPOINT_PARENTS = (-1, 0, 1, 2, 3, 0, 5, 6, 7, 0, 9, 10, 11, 0, 13, 14, 15, 0, 17, 18, 19)
-
-
-def bone_lengths(keypoints: Any, parents: Any = KEYPOINT_PARENTS) -> np.ndarray:
-    """Lengths of the bones of a kinematic tree.
-
-    Args:
-        keypoints: ``(..., K, 3)`` metres.
-        parents: ``(K,)`` parent index per keypoint, ``-1`` for the root(s).
-
-    Returns:
-        ``(..., K - #roots)`` bone lengths in metres, in keypoint order (child index ascending);
-        ``(..., 20)`` for the default 21-keypoint hand.
-    """
-    k = as_f64(keypoints, "keypoints")
-    par = np.asarray(parents, dtype=np.int64)
-    if k.ndim < 2 or k.shape[-1] != 3 or k.shape[-2] != par.size:
-        raise ValueError(f"keypoints: expected shape (..., {par.size}, 3), got {k.shape}")
-    child = np.flatnonzero(par >= 0)
-    return np.linalg.norm(k[..., child, :] - k[..., par[child], :], axis=-1)
 
 
 def cluster_f1(labels: Any, clusters: Any) -> dict[Any, float]:

@@ -9,6 +9,18 @@ MANO's native 16 joints: ``0`` wrist, ``1-3`` index, ``4-6`` middle, ``7-9`` pin
 
 InterHand2.6M per hand (21): thumb tip..base (``Thumb_4..Thumb_1``), index tip..base, middle, ring, pinky, and
 the wrist last; the two-hand array is right hand ``0-20`` then left hand ``21-41``.
+
+This module is the one home of the hand's keypoint facts: orders, kinematic trees (:data:`KEYPOINT_PARENTS`,
+:data:`MANO16_PARENTS`), bones (:data:`BONES`, :func:`bone_lengths`) and the evaluation subsets of thesis
+Figure 4.4 (:data:`KEYPOINT_SUBSETS`: Lab-6, Unlab-15, All-21, Match-11).
+
+Example:
+    >>> KEYPOINT_NAMES[KEYPOINT_PARENTS[8]], KEYPOINT_NAMES[8]
+    ('index_3', 'index_4')
+    >>> [KEYPOINT_NAMES[k] for k in LAB_6]
+    ['wrist', 'thumb_4', 'index_4', 'middle_4', 'ring_4', 'pinky_4']
+    >>> MANO16_NAMES[MANO16_PARENTS[14]]
+    'thumb_1'
 """
 
 from __future__ import annotations
@@ -18,17 +30,27 @@ from typing import Any
 import numpy as np
 
 __all__ = [
+    "ALL_21",
     "BONES",
     "FINGERS",
+    "FINGER_FIRST_MANO_JOINT",
     "FINGER_LAST_MANO_JOINT",
     "INTERHAND_FROM_KP21",
     "KEYPOINT_NAMES",
+    "KEYPOINT_PARENTS",
+    "KEYPOINT_SUBSETS",
     "KP21_FROM_INTERHAND",
     "KP21_FROM_MANO16",
+    "LAB_6",
     "MANO16_FROM_KP21",
     "MANO16_NAMES",
+    "MANO16_PARENTS",
     "MANO_FINGERTIP_IDS",
+    "MATCH_11",
+    "N_BONES",
     "TIP_KP21",
+    "UNLAB_15",
+    "bone_lengths",
     "derive_fingertip_ids",
     "from_interhand",
     "from_mano16_with_tips",
@@ -64,7 +86,6 @@ MANO16_FROM_KP21 = tuple(KEYPOINT_NAMES.index(n) for n in MANO16_NAMES)
 # KP21_FROM_MANO16[k] = MANO joint index of keypoint k, or -1 for the five fingertips.
 KP21_FROM_MANO16 = tuple(MANO16_NAMES.index(n) if n in MANO16_NAMES else -1 for n in KEYPOINT_NAMES)
 TIP_KP21 = (4, 8, 12, 16, 20)  # thumb, index, middle, ring, pinky tips
-FINGER_LAST_MANO_JOINT = (15, 3, 6, 12, 9)  # thumb, index, middle, ring, pinky distal joints
 
 # MANO's (778-vertex) fingertip vertex ids, thumb..pinky (the ids used by FreiHAND/InterHand tooling).
 MANO_FINGERTIP_IDS = (744, 320, 443, 554, 671)
@@ -73,13 +94,61 @@ MANO_FINGERTIP_IDS = (744, 320, 443, 554, 671)
 INTERHAND_FROM_KP21 = tuple(4 * f + i for f in range(5) for i in (4, 3, 2, 1)) + (0,)
 KP21_FROM_INTERHAND = tuple(int(i) for i in np.argsort(INTERHAND_FROM_KP21))
 
-# 20 bones (parent, child) over the 21 keypoints.
+# 20 bones (parent, child) over the 21 keypoints: bone k = 4 f + l ends at keypoint k + 1.
 BONES = tuple((0 if i == 0 else 4 * f + i, 4 * f + i + 1) for f in range(5) for i in range(4))
+N_BONES = len(BONES)
+# Parent of each of the 21 keypoints (root -1): each finger's base hangs on the wrist.
+KEYPOINT_PARENTS = (-1,) + tuple(p for p, _ in BONES)
+# MANO's native 16-joint kinematic tree (root -1), the same tree in MANO's joint order.
+MANO16_PARENTS = (-1,) + tuple(KP21_FROM_MANO16[KEYPOINT_PARENTS[k]] for k in MANO16_FROM_KP21[1:])
+# First and distal MANO joint of each finger, thumb, index, middle, ring, pinky.
+FINGER_FIRST_MANO_JOINT = tuple(KP21_FROM_MANO16[4 * f + 1] for f in range(5))  # (13, 1, 4, 10, 7)
+FINGER_LAST_MANO_JOINT = tuple(KP21_FROM_MANO16[4 * f + 3] for f in range(5))  # (15, 3, 6, 12, 9)
+
+# Keypoint subsets of thesis Figure 4.4 (indices into the 21 keypoints).
+ALL_21 = tuple(range(21))
+LAB_6 = (0,) + TIP_KP21  # wrist + 5 fingertips: the labelled (supervised) keypoints of chapter 4
+UNLAB_15 = tuple(k for k in ALL_21 if k not in LAB_6)
+# The 11 keypoints that NYU's 14 evaluation points name once its three palm points are left out: the thumb's
+# MCP, IP and tip, and each finger's PIP and tip (hands.data.nyu derives them from its NYU mapping).
+MATCH_11 = (2, 3, 4, 6, 8, 10, 12, 14, 16, 18, 20)
+KEYPOINT_SUBSETS: dict[str, tuple[int, ...]] = {
+    "Match-11": MATCH_11,
+    "All-21": ALL_21,
+    "Lab-6": LAB_6,
+    "Unlab-15": UNLAB_15,
+}
 
 
 def _check(points: Any, n: int, name: str) -> None:
     if points.ndim < 2 or tuple(points.shape[-2:]) != (n, 3):
         raise ValueError(f"{name} expects (..., {n}, 3) points, got {tuple(points.shape)}")
+
+
+def bone_lengths(keypoints: Any, parents: Any = KEYPOINT_PARENTS) -> Any:
+    """Lengths of the bones of a kinematic tree (numpy arrays or torch tensors, differentiable in torch).
+
+    Args:
+        keypoints: ``(..., K, 3)`` metres.
+        parents: ``(K,)`` parent of each keypoint, ``-1`` for the root(s) (default: the 21-keypoint hand).
+
+    Returns:
+        ``(..., K - #roots)`` lengths in metres, in keypoint order (child index ascending): ``(..., 20)`` in
+        the order of :data:`BONES` for the default hand.
+
+    Example:
+        >>> kp = np.zeros((21, 3)); kp[1:, 0] = np.arange(1, 21) * 0.01
+        >>> bone_lengths(kp)[:5].round(3).tolist()
+        [0.01, 0.01, 0.01, 0.01, 0.05]
+    """
+    par = np.asarray(parents, dtype=np.int64)
+    if keypoints.ndim < 2 or keypoints.shape[-1] != 3 or keypoints.shape[-2] != par.size:
+        raise ValueError(f"keypoints: expected shape (..., {par.size}, 3), got {tuple(keypoints.shape)}")
+    child = np.flatnonzero(par >= 0)
+    diff = keypoints[..., child.tolist(), :] - keypoints[..., par[child].tolist(), :]
+    if isinstance(diff, np.ndarray):
+        return np.linalg.norm(diff, axis=-1)
+    return diff.norm(dim=-1)
 
 
 def to_mano16(kp21: Any) -> Any:

@@ -44,7 +44,7 @@ import torch
 from torch import Tensor
 
 from hands.errors import ModelFileError
-from hands.models.keypoints import BONES, FINGERS, KEYPOINT_NAMES, KP21_FROM_MANO16
+from hands.models.keypoints import BONES, FINGERS, KEYPOINT_NAMES, KP21_FROM_MANO16, N_BONES, bone_lengths
 from hands.models.rotations import (
     axis_angle_to_matrix,
     axis_angle_to_quaternion,
@@ -61,12 +61,10 @@ __all__ = [
     "ManoPose",
     "Skeleton",
     "SkeletonOutput",
-    "bone_lengths_from_keypoints",
     "joint_limit_energy",
 ]
 
 N_KEYPOINTS = 21
-N_BONES = 20
 N_DOF = 26
 EULER_CONVENTION = "XYZ"
 _FILE_VERSION = 1
@@ -156,22 +154,6 @@ class ManoPose:
     global_orient: Tensor
     pose: Tensor
     transl: Tensor
-
-
-def bone_lengths_from_keypoints(keypoints: Tensor) -> Tensor:
-    """Bone lengths of 21 keypoints.
-
-    Args:
-        keypoints: ``(B, 21, 3)`` metres.
-
-    Returns:
-        ``(B, 20)`` metres, bone ``k`` ends at keypoint ``k + 1``.
-    """
-    if keypoints.dim() != 3 or keypoints.shape[1:] != (N_KEYPOINTS, 3):
-        raise ValueError(f"bone_lengths_from_keypoints expects (B, 21, 3), got {tuple(keypoints.shape)}")
-    parents = [p for p, _ in BONES]
-    children = [c for _, c in BONES]
-    return (keypoints[:, children] - keypoints[:, parents]).norm(dim=-1)
 
 
 def joint_limit_energy(theta: Tensor, lower: Tensor, upper: Tensor) -> Tensor:
@@ -449,7 +431,7 @@ class Skeleton(torch.nn.Module):
             gen = torch.Generator().manual_seed(seed)
             betas = torch.randn(n_samples, n_betas, generator=gen, dtype=torch.float64)
             kp = (rest.reshape(1, -1) + betas @ kp_dirs).reshape(n_samples, N_KEYPOINTS, 3)
-        pca = BoneLengthPCA.fit(bone_lengths_from_keypoints(kp), n_components)
+        pca = BoneLengthPCA.fit(bone_lengths(kp), n_components)
         side = str(getattr(model, "side", None) or getattr(getattr(model, "data", None), "side", "right"))
         model_id = str(getattr(getattr(model, "data", None), "id", ""))
         return cls(rest, pca, side=side, model_id=model_id, dtype=dtype)

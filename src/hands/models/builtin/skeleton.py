@@ -17,8 +17,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hands.models.keypoints import FINGER_FIRST_MANO_JOINT, MANO16_PARENTS
+
 # MANO native 16-joint kinematic tree: parents (root = -1).
-PARENTS = np.array([-1, 0, 1, 2, 0, 4, 5, 0, 7, 8, 0, 10, 11, 0, 13, 14], dtype=np.int64)
+PARENTS = np.array(MANO16_PARENTS, dtype=np.int64)
 JOINT_NAMES = (
     "wrist",
     "index_mcp", "index_pip", "index_dip",
@@ -28,7 +30,7 @@ JOINT_NAMES = (
     "thumb_cmc", "thumb_mcp", "thumb_ip",
 )  # fmt: skip
 # First MANO joint of each finger, in the thesis keypoint order thumb, index, middle, ring, pinky.
-FINGER_ROOTS = (13, 1, 4, 10, 7)
+FINGER_ROOTS = FINGER_FIRST_MANO_JOINT
 # vertex_part label of each finger in that same order (0 = palm).
 FINGER_PARTS = (1, 2, 3, 4, 5)
 

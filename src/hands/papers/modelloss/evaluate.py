@@ -8,7 +8,7 @@ Keypoint subsets (project order: wrist, thumb, index, middle, ring, pinky, base.
 * **All-21**: all of them.
 * **Match-11** (Table 4.3): the 11 of the 14 commonly evaluated NYU keypoints that correspond to joints of the
   volumetric model — the 14 minus the three palm points (two wrist-side surface points and the palm centre), i.e.
-  the 5 fingertips, the 5 finger bases and the thumb's middle joint (``hands.data.nyu.MATCH_11``).
+  the 5 fingertips, the 5 finger bases and the thumb's middle joint (``hands.models.keypoints.MATCH_11``).
 """
 
 from __future__ import annotations
@@ -18,8 +18,8 @@ from typing import Any
 
 import numpy as np
 
-from hands.data.nyu import ALL_21, LAB_6, MATCH_11, UNLAB_15
 from hands.metrics import bone_lengths, joint_errors_mm, kmeans_subject_f1, mdpc_mm, median_mean, pcf_curve
+from hands.models.keypoints import ALL_21, LAB_6, MATCH_11, UNLAB_15
 
 SUBSETS = {"unlab15_mm": UNLAB_15, "lab6_mm": LAB_6, "all21_mm": ALL_21, "match11_mm": MATCH_11}
 

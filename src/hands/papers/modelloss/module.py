@@ -23,7 +23,7 @@ unlabelled keypoints, as in Table 4.1. The normalisation also makes the weight i
 is discretised. The logged ``train/e_dissim`` is this scaled value.
 
 Supervision (``model.supervision``): ``"lab6"`` uses the batch's labels on the wrist and the 5 fingertips
-(:data:`hands.data.nyu.LAB_6`) only; ``"all21"`` uses every labelled keypoint. Labels are taken from the batch
+(:data:`hands.models.keypoints.LAB_6`) only; ``"all21"`` uses every labelled keypoint. Labels are taken from the batch
 (``label3d``; ``label2d`` + ``rays`` for 2-D-only annotations, Eq. 4.10) and intersected with that subset.
 
 Optimisation: Adam with ``train.lr``. The thesis fine-tuned an ImageNet-pretrained ResNet-18 with 1e-5; this
@@ -45,7 +45,7 @@ import lightning as L
 import torch
 from torch import Tensor
 
-from hands.data.nyu import LAB_6
+from hands.models.keypoints import LAB_6
 from hands.models.skeleton import Skeleton
 from hands.models.sog import SoGHand
 from hands.papers.modelloss import config as cfg
