@@ -79,22 +79,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--port", type=int, default=5000)
     _tracking(p)
 
-    p = sub.add_parser("model", help="the hand model: build, info, export, view")
-    msub = p.add_subparsers(dest="model_command", metavar="ACTION")
-    m = msub.add_parser("build", help="regenerate the built-in hand asset deterministically")
-    m.add_argument("--out", type=Path, help="where to write (default: the shipped asset)")
-    m = msub.add_parser("info", help="vertex/face counts, proportions, extras, model id")
-    m.add_argument("--hand-model", default="builtin", metavar="PATH")
-    m.add_argument("--side", default="right", choices=("right", "left"))
-    m = msub.add_parser("export", help="write the hand model as mano-pkl, npz, obj or ply")
-    m.add_argument("out", type=Path)
-    m.add_argument("--format", required=True, choices=("mano-pkl", "npz", "obj", "ply"))
-    m.add_argument("--side", default="right", choices=("right", "left"))
-    m.add_argument("--hand-model", default="builtin", metavar="PATH")
-    m = msub.add_parser("view", help="render a picture of the hand model")
-    m.add_argument("--out", type=Path, required=True)
-    m.add_argument("--side", default="right", choices=("right", "left"))
-    m.add_argument("--hand-model", default="builtin", metavar="PATH")
+    from hands import model_cli
+
+    model_cli.add_parser(sub)
     return parser
 
 
@@ -219,23 +206,9 @@ def cmd_ui(args) -> int:
 
 
 def cmd_model(args) -> int:
-    from hands.models import commands
+    from hands import model_cli
 
-    action = args.model_command
-    if action == "build":
-        path = commands.build(args.out)
-        print(f"wrote {path}")
-    elif action == "info":
-        print(commands.info(args.hand_model, args.side))
-    elif action == "export":
-        path = commands.export(args.out, args.format, side=args.side, source=args.hand_model)
-        print(f"wrote {path or args.out}")
-    elif action == "view":
-        path = commands.view(args.out, source=args.hand_model, side=args.side)
-        print(f"wrote {path or args.out}")
-    else:
-        raise HandsError("hands model: choose an action: build, info, export, view")
-    return 0
+    return model_cli.run(args)
 
 
 COMMANDS = {

@@ -181,15 +181,17 @@ def test_shared_lists_do_not_expand_exponentially(model, tmp_path):
 
 
 def _peak_rss_mb_reading(path: Path) -> tuple[str, float]:
+    """Message and peak resident memory (MB, VmHWM: this process only, not its parent's) of reading ``path``."""
     code = (
-        "import resource, sys\n"
+        "import sys\n"
         "from hands.errors import ModelFileError\n"
         "from hands.models.mano_io import read_model_arrays\n"
         "try:\n"
         "    read_model_arrays(sys.argv[1]); msg = 'loaded'\n"
         "except ModelFileError as exc:\n"
         "    msg = str(exc)\n"
-        "print(msg); print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)\n"
+        "hwm = [l for l in open('/proc/self/status') if l.startswith('VmHWM:')][0].split()[1]\n"
+        "print(msg); print(int(hwm) / 1024)\n"
     )
     env = dict(os.environ, PYTHONPATH=str(SRC))
     out = subprocess.run([sys.executable, "-c", code, str(path)], capture_output=True, text=True, timeout=60, env=env)
@@ -197,6 +199,7 @@ def _peak_rss_mb_reading(path: Path) -> tuple[str, float]:
     return msg, float(rss)
 
 
+@pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="peak memory from /proc (Linux)")
 def test_zip_bomb_is_refused_from_its_names_without_decompressing(model, tmp_path):
     path = tmp_path / "bomb.npz"
     zeros = bytes(2**24)

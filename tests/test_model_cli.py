@@ -1,4 +1,4 @@
-"""Tests for the ``hands model`` command implementations (hands.models.commands)."""
+"""Tests for the ``hands model`` command (hands.model_cli): build, info, export, view."""
 
 from __future__ import annotations
 
@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 import trimesh
 
+from hands import model_cli as commands
+from hands.cli import main
 from hands.errors import HandsError
-from hands.models import commands
 from hands.models.builtin import ASSET_PATH
 from hands.models.mano_io import hand_model_id, load_hand_model_data
 
@@ -121,3 +122,35 @@ def test_view_rejects_bad_pose(tmp_path):
         commands.view(tmp_path / "x.png", pose=np.zeros(10))
     with pytest.raises(HandsError, match="expected one of"):
         commands.preset_pose("wave")
+
+
+def test_model_commands_live_outside_models_and_cast_rays_with_render():
+    import importlib.util
+    import inspect
+
+    assert importlib.util.find_spec("hands.models.commands") is None  # CLI code left the model layer
+    source = inspect.getsource(commands)
+    assert "RayMeshIntersector" not in source and "intersects_id" not in source  # no second ray caster
+
+
+def test_render_mesh_of_a_square_face_on_is_its_exact_silhouette_with_lambert_shading():
+    square = np.array([[-0.1, -0.1, 0.0], [-0.1, 0.1, 0.0], [0.1, 0.1, 0.0], [0.1, -0.1, 0.0]])
+    faces = np.array([[0, 1, 2], [0, 2, 3]])  # normal -z: towards a camera looking along +z
+    # image up = -y: the OpenCV frame; 32 px over [-0.155, 0.155]: 1 cm a pixel, centres 5 mm from the edges
+    img = commands.render_mesh(square, faces, np.array([0.0, 0.0, 1.0]), np.array([0.0, -1.0, 0.0]), size=32,
+                               extent=0.155)  # fmt: skip
+    hit = (img < 1.0).any(-1)
+    cols = np.flatnonzero(np.abs(-0.155 + 0.01 * np.arange(32)) <= 0.1)
+    want = np.zeros((32, 32), dtype=bool)
+    want[np.ix_(cols, cols)] = True
+    np.testing.assert_array_equal(hit, want)
+    light = np.array([0.3, -0.6, -1.0]) / np.linalg.norm([0.3, -0.6, -1.0])  # -v + 0.6 u + 0.3 r
+    shade = 0.28 + 0.72 * float(np.array([0.0, 0.0, -1.0]) @ light)
+    np.testing.assert_allclose(img[hit], np.tile(np.array([0.92, 0.74, 0.63]) * shade, (hit.sum(), 1)), atol=1e-9)
+
+
+def test_cli_model_info_and_a_missing_action(capsys):
+    assert main(["model", "info"]) == 0
+    assert "vertices:" in capsys.readouterr().out
+    assert main(["model"]) == 2
+    assert "choose an action: build, info, export, view" in capsys.readouterr().err

@@ -1,25 +1,77 @@
-"""Implementations of the ``hands model ...`` commands: build, info, export, view.
+"""The ``hands model`` command: build, info, export, view (its arguments and what each action does).
 
-Plain functions (the CLI wires them in): each returns what it wrote or a printable string and raises
-:class:`hands.errors.HandsError` with one line on bad user input.
+:func:`add_parser` adds the subcommand to ``hands``'s parser and :func:`run` carries it out. The actions are
+plain functions that return what they wrote or a printable string and raise :class:`hands.errors.HandsError`
+with one line on bad user input. Pictures are ray-cast by :func:`hands.render.render_buffers`. Heavy modules
+(torch, matplotlib, trimesh) are imported by the actions that need them.
 """
 
 from __future__ import annotations
 
+import argparse
 import pickle
 from pathlib import Path
-from typing import Any
-
-import numpy as np
+from typing import TYPE_CHECKING, Any
 
 from hands.errors import HandsError
-from hands.models.builtin import ASSET_PATH, write_asset
 
-__all__ = ["EXPORT_FORMATS", "POSE_PRESETS", "build", "export", "info", "view"]
+if TYPE_CHECKING:
+    import numpy as np
+
+__all__ = ["EXPORT_FORMATS", "POSE_PRESETS", "add_parser", "build", "export", "info", "run", "view"]
 
 EXPORT_FORMATS = ("mano-pkl", "npz", "obj", "ply")
 POSE_PRESETS = ("grasp", "fist", "mean", "rest")
-_SKIN = np.array([0.92, 0.74, 0.63])
+_SKIN = (0.92, 0.74, 0.63)  # RGB of the default skin tone
+ACTIONS = ("build", "info", "export", "view")
+
+
+def add_parser(sub: Any) -> argparse.ArgumentParser:
+    """Add ``hands model ACTION`` to the subparsers ``sub`` of the ``hands`` parser.
+
+    Args:
+        sub: what ``ArgumentParser.add_subparsers`` returned.
+
+    Returns:
+        The ``model`` parser.
+    """
+    p = sub.add_parser("model", help="the hand model: build, info, export, view")
+    msub = p.add_subparsers(dest="model_command", metavar="ACTION")
+    m = msub.add_parser("build", help="regenerate the built-in hand asset deterministically")
+    m.add_argument("--out", type=Path, help="where to write (default: the shipped asset)")
+    m = msub.add_parser("info", help="vertex/face counts, proportions, extras, model id")
+    m.add_argument("--hand-model", default="builtin", metavar="PATH")
+    m.add_argument("--side", default="right", choices=("right", "left"))
+    m = msub.add_parser("export", help="write the hand model as mano-pkl, npz, obj or ply")
+    m.add_argument("out", type=Path)
+    m.add_argument("--format", required=True, choices=EXPORT_FORMATS)
+    m.add_argument("--side", default="right", choices=("right", "left"))
+    m.add_argument("--hand-model", default="builtin", metavar="PATH")
+    m = msub.add_parser("view", help="render a picture of the hand model")
+    m.add_argument("--out", type=Path, required=True)
+    m.add_argument("--side", default="right", choices=("right", "left"))
+    m.add_argument("--hand-model", default="builtin", metavar="PATH")
+    return p
+
+
+def run(args: argparse.Namespace) -> int:
+    """Carry out ``hands model ACTION`` as parsed by :func:`add_parser`; prints what it wrote.
+
+    Returns:
+        0 (bad input raises :class:`hands.errors.HandsError`).
+    """
+    action = args.model_command
+    if action == "build":
+        print(f"wrote {build(args.out)}")
+    elif action == "info":
+        print(info(args.hand_model, args.side))
+    elif action == "export":
+        print(f"wrote {export(args.out, args.format, side=args.side, source=args.hand_model)}")
+    elif action == "view":
+        print(f"wrote {view(args.out, source=args.hand_model, side=args.side)}")
+    else:
+        raise HandsError(f"hands model: choose an action: {', '.join(ACTIONS)}")
+    return 0
 
 
 def build(out: Path | None = None) -> Path:
@@ -31,6 +83,8 @@ def build(out: Path | None = None) -> Path:
     Returns:
         The path written.
     """
+    from hands.models.builtin import ASSET_PATH, write_asset
+
     return write_asset(ASSET_PATH if out is None else Path(out))
 
 
@@ -42,6 +96,8 @@ def _data(source: str | Path, side: str) -> Any:
 
 def _lengths_cm(data: Any) -> tuple[float, float]:
     """Palm length (wrist -> middle MCP) and hand length (wrist -> middle fingertip vertex), cm."""
+    import numpy as np
+
     j = data.J_regressor @ data.v_template
     tip = data.v_template[data.fingertip_ids[2]]
     return 100 * float(np.linalg.norm(j[4] - j[0])), 100 * float(np.linalg.norm(tip - j[0]))
@@ -80,6 +136,8 @@ def info(source: str | Path = "builtin", side: str = "right") -> str:
 
 def _mano_dict(d: Any) -> dict[str, Any]:
     """Arrays of a model in MANO's pickle layout (plain numpy; dense J_regressor) plus the extras."""
+    import numpy as np
+
     out: dict[str, Any] = {k: np.array(v) for k, v in d.arrays().items()}
     out["J"] = d.J_regressor @ d.v_template
     out["bs_style"] = "lbs"
@@ -114,6 +172,8 @@ def export(out: Path, fmt: str, side: str = "right", source: str | Path = "built
     Raises:
         HandsError: unknown format or unwritable output.
     """
+    import numpy as np
+
     if fmt not in EXPORT_FORMATS:
         raise HandsError(f"--format: expected one of {', '.join(EXPORT_FORMATS)}, got {fmt!r}")
     out = Path(out)
@@ -155,6 +215,8 @@ def preset_pose(name: str, source: str | Path = "builtin", side: str = "right") 
     ``"rest"``: zeros (flat template); ``"mean"``: ``hands_mean``; ``"grasp"``: mean + 0.9 sd along the first
     pose component (the grasp synergy, oriented towards flexion); ``"fist"``: mean + 1.8 sd along it.
     """
+    import numpy as np
+
     if name not in POSE_PRESETS:
         raise HandsError(f"--pose: expected one of {', '.join(POSE_PRESETS)} or a .npy file, got {name!r}")
     d = _data(source, side)
@@ -176,6 +238,8 @@ def preset_pose(name: str, source: str | Path = "builtin", side: str = "right") 
 
 
 def _pose_from_arg(pose: Any, source: str | Path, side: str) -> tuple[np.ndarray, str]:
+    import numpy as np
+
     if pose is None:
         return preset_pose("grasp", source, side), "grasp"
     if isinstance(pose, str | Path) and str(pose) in POSE_PRESETS:
@@ -196,6 +260,8 @@ def _pose_from_arg(pose: Any, source: str | Path, side: str) -> tuple[np.ndarray
 
 
 def _look(view_dir: np.ndarray, up: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    import numpy as np
+
     v = np.asarray(view_dir, float) / np.linalg.norm(view_dir)
     r = np.cross(v, np.asarray(up, float))
     r /= np.linalg.norm(r)
@@ -211,7 +277,11 @@ def render_mesh(
     vertex_colors: np.ndarray | None = None,
     extent: float | None = None,
 ) -> np.ndarray:
-    """Orthographic ray-cast image of a mesh with smooth Lambert + rim shading.
+    """Orthographic picture of a mesh with smooth Lambert + rim shading (ray cast by :mod:`hands.render`).
+
+    The view's camera frame has ``x`` along ``view_dir x up`` (image right), ``y`` along ``-up`` (image down)
+    and ``z`` along ``view_dir``; pixel centres sit at integer coordinates and the ``size`` columns span
+    ``[-extent, extent]`` around the mesh's bounding-box centre.
 
     Args:
         verts: (V, 3) vertices, metres.
@@ -225,37 +295,33 @@ def render_mesh(
     Returns:
         (size, size, 3) float RGB image in [0, 1], white background.
     """
-    import trimesh
+    import numpy as np
 
-    mesh = trimesh.Trimesh(verts, faces, process=False)
-    try:
-        from trimesh.ray.ray_pyembree import RayMeshIntersector
+    from hands.render import interpolate, render_buffers, vertex_normals
 
-        ray = RayMeshIntersector(mesh)
-    except Exception:  # embreex missing: the slower pure-python intersector gives the same picture
-        ray = trimesh.ray.ray_triangle.RayMeshIntersector(mesh)
+    verts = np.asarray(verts, dtype=np.float64)
     v, r, u = _look(view_dir, up)
-    c = mesh.bounds.mean(axis=0)
-    ext = 0.55 * float(np.max(mesh.extents)) if extent is None else extent
-    s = np.linspace(-ext, ext, size)
-    x, y = np.meshgrid(s, -s)
-    orig = c + x.reshape(-1, 1) * r + y.reshape(-1, 1) * u - v * 4 * ext
-    tri, ray_idx, loc = ray.intersects_id(orig, np.tile(v, (len(orig), 1)), multiple_hits=False,
-                                          return_locations=True)  # fmt: skip
-    img = np.ones((size * size, 3))
-    if len(tri):
-        bary = trimesh.triangles.points_to_barycentric(mesh.triangles[tri], loc)
-        vn = mesh.vertex_normals[mesh.faces[tri]]
-        n = np.einsum("kb,kbc->kc", bary, vn)
-        n /= np.linalg.norm(n, axis=1, keepdims=True)
+    lo, hi = verts.min(axis=0), verts.max(axis=0)
+    c = 0.5 * (lo + hi)
+    ext = 0.55 * float(np.max(hi - lo)) if extent is None else extent
+    # camera frame: x = r, y = -u, z = v, the near plane 4 extents in front of the centre
+    cam = np.stack([(verts - c) @ r, -(verts - c) @ u, (verts - c) @ v + 4 * ext], axis=1)
+    step = 2 * ext / (size - 1)  # metres per pixel; column 0 at x = -ext, column size-1 at x = +ext
+    K = np.array([[1 / step, 0.0, (size - 1) / 2], [0.0, 1 / step, (size - 1) / 2], [0.0, 0.0, 1.0]])
+    buf = render_buffers([(cam, faces)], K, size, size, orthographic=True)
+    mask = buf.mask
+    img = np.ones((size, size, 3))
+    if mask.any():
+        n = interpolate(buf, [vertex_normals(verts, faces)])[mask]
+        n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
         light = -v + 0.6 * u + 0.3 * r
         light /= np.linalg.norm(light)
         diffuse = np.clip(n @ light, 0.0, 1.0)
         rim = (1.0 - np.abs(n @ v)) ** 3
-        col = _SKIN[None] if vertex_colors is None else np.einsum("kb,kbc->kc", bary, vertex_colors[mesh.faces[tri]])
+        col = np.array([_SKIN]) if vertex_colors is None else interpolate(buf, [np.asarray(vertex_colors)])[mask]
         shade = 0.28 + 0.72 * diffuse
-        img[ray_idx] = np.clip(col * shade[:, None] + 0.12 * rim[:, None], 0.0, 1.0)
-    return img.reshape(size, size, 3)
+        img[mask] = np.clip(col * shade[:, None] + 0.12 * rim[:, None], 0.0, 1.0)
+    return img
 
 
 def view(out: Path, source: str | Path = "builtin", side: str = "right", pose: Any = None) -> Path:
@@ -276,6 +342,7 @@ def view(out: Path, source: str | Path = "builtin", side: str = "right", pose: A
         The path written.
     """
     import matplotlib
+    import numpy as np
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
