@@ -32,6 +32,10 @@ def cluster_f1(labels: Any, clusters: Any) -> dict[Any, float]:
 
     Returns:
         subject id -> F1 in ``[0, 1]``, ordered by sorted subject id.
+
+    Example:
+        >>> cluster_f1(["A", "A", "B", "B"], [1, 1, 0, 1])  # cluster 1 is A's, cluster 0 is B's
+        {'A': 0.8, 'B': 0.6666666666666666}
     """
     y = np.asarray(labels)
     c = np.asarray(clusters)

@@ -358,6 +358,10 @@ def auc_0_50mm(errors_mm: Any, mask: Any = None, steps: int = 100) -> float:
 
     Returns:
         Scalar in ``[0, 1]``.
+
+    Example:
+        >>> round(auc_0_50mm(np.array([[0.0, 100.0]])), 3)  # one keypoint always within 0 mm, one never
+        0.5
     """
     t = threshold_grid_mm(50.0, steps)
     return auc(t, pck_curve(errors_mm, t, mask))

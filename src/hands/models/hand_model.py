@@ -1,10 +1,12 @@
 """The hand model layer: a thin ``torch.nn.Module`` holding a MANO-format model's buffers (thesis section 3.4).
 
 Example:
-    >>> model = load_hand_model("builtin", side="right")  # doctest: +SKIP
-    >>> out = model(betas=torch.zeros(2, 10), pose=torch.zeros(2, 45))  # doctest: +SKIP
-    >>> out.vertices.shape, out.keypoints.shape  # doctest: +SKIP
-    (torch.Size([2, V, 3]), torch.Size([2, 21, 3]))
+    >>> model = load_hand_model("builtin", side="right")
+    >>> out = model(betas=torch.zeros(2, 10), pose=torch.zeros(2, 45))
+    >>> tuple(out.vertices.shape) == (2, model.n_vertices, 3), tuple(out.keypoints.shape)
+    (True, (2, 21, 3))
+    >>> torch.allclose(out.keypoints[:, 0], out.joints[:, 0])  # keypoint 0 is the wrist, MANO's joint 0
+    True
 """
 
 from __future__ import annotations

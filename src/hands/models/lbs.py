@@ -61,6 +61,12 @@ def vertices2joints(j_regressor: torch.Tensor, vertices: torch.Tensor) -> torch.
 
     Returns:
         ``(B, J, 3)`` joint locations in metres.
+
+    Example:
+        >>> reg = torch.tensor([[0.5, 0.5, 0.0], [0.0, 0.0, 1.0]])  # joint 0: midpoint of vertices 0 and 1
+        >>> vertices2joints(reg, torch.tensor([[[0.0, 0.0, 0.0], [0.02, 0.0, 0.0], [0.0, 0.01, 0.0]]]))
+        tensor([[[0.0100, 0.0000, 0.0000],
+                 [0.0000, 0.0100, 0.0000]]])
     """
     if j_regressor.dim() != 2 or vertices.dim() != 3 or vertices.shape[1] != j_regressor.shape[1]:
         raise ValueError(

@@ -959,5 +959,10 @@ def hand_model_id(source: str | Path = "builtin", side: str = "right") -> str:
 
     Returns:
         16 hex digits.
+
+    Example:
+        >>> hid = hand_model_id("builtin")
+        >>> len(hid), hid == load_hand_model_data("builtin").id, hid != hand_model_id("builtin", "left")
+        (16, True, True)
     """
     return load_hand_model_data(source, side).id

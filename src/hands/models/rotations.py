@@ -216,6 +216,11 @@ def matrix_to_axis_angle(matrix: Tensor) -> Tensor:
 
     Returns:
         ``(..., 3)`` radians.
+
+    Example:
+        >>> aa = torch.tensor([[0.3, -0.2, 0.1], [0.0, 0.0, 0.0]], dtype=torch.float64)
+        >>> torch.allclose(matrix_to_axis_angle(axis_angle_to_matrix(aa)), aa, atol=1e-12)
+        True
     """
     return quaternion_to_axis_angle(matrix_to_quaternion(matrix))
 
@@ -232,6 +237,15 @@ def rotation_6d_to_matrix(rot6d: Tensor, eps: float = 1e-8) -> Tensor:
 
     Returns:
         ``(..., 3, 3)`` rotation matrices.
+
+    Example:
+        >>> R = axis_angle_to_matrix(torch.tensor([0.1, 0.2, -0.3], dtype=torch.float64))
+        >>> torch.allclose(rotation_6d_to_matrix(matrix_to_rotation_6d(R)), R, atol=1e-12)
+        True
+        >>> rotation_6d_to_matrix(torch.tensor([2.0, 0.0, 0.0, 1.0, 1.0, 0.0]))  # orthonormalised
+        tensor([[1., 0., 0.],
+                [0., 1., 0.],
+                [0., 0., 1.]])
     """
     _check_last(rot6d, (6,), "rot6d")
     a1, a2 = rot6d[..., :3], rot6d[..., 3:]
@@ -288,6 +302,11 @@ def euler_to_matrix(angles: Tensor, convention: str = "XYZ") -> Tensor:
 
     Returns:
         ``(..., 3, 3)``.
+
+    Example:
+        >>> R = euler_to_matrix(torch.tensor([torch.pi / 2, 0.0, 0.0]))  # 90 degrees about x: y -> z
+        >>> torch.allclose(R @ torch.tensor([0.0, 1.0, 0.0]), torch.tensor([0.0, 0.0, 1.0]), atol=1e-6)
+        True
     """
     _check_last(angles, (3,), "angles")
     i, j, k, _ = _parse_convention(convention)
@@ -352,6 +371,13 @@ def mirror_axis_angle(axis_angle: Tensor) -> Tensor:
 
     Returns:
         same shape.
+
+    Example:
+        >>> aa = torch.tensor([0.1, 0.2, 0.3])
+        >>> mirror_axis_angle(aa)
+        tensor([ 0.1000, -0.2000, -0.3000])
+        >>> torch.allclose(axis_angle_to_matrix(mirror_axis_angle(aa)), conjugate_mirror(axis_angle_to_matrix(aa)))
+        True
     """
     if not isinstance(axis_angle, Tensor) or axis_angle.dim() < 1 or axis_angle.shape[-1] % 3:
         shape = tuple(axis_angle.shape) if isinstance(axis_angle, Tensor) else type(axis_angle).__name__
