@@ -1,10 +1,12 @@
 """The hand model layer: a thin ``torch.nn.Module`` holding a MANO-format model's buffers (thesis section 3.4).
 
 Example:
-    >>> model = load_hand_model("builtin", side="right")  # doctest: +SKIP
-    >>> out = model(betas=torch.zeros(2, 10), pose=torch.zeros(2, 45))  # doctest: +SKIP
-    >>> out.vertices.shape, out.keypoints.shape  # doctest: +SKIP
-    (torch.Size([2, V, 3]), torch.Size([2, 21, 3]))
+    >>> model = load_hand_model("builtin", side="right")
+    >>> out = model(betas=torch.zeros(2, 10), pose=torch.zeros(2, 45))
+    >>> tuple(out.vertices.shape) == (2, model.n_vertices, 3), tuple(out.keypoints.shape)
+    (True, (2, 21, 3))
+    >>> torch.allclose(out.keypoints[:, 0], out.joints[:, 0])  # keypoint 0 is the wrist, MANO's joint 0
+    True
 """
 
 from __future__ import annotations
@@ -18,8 +20,9 @@ from torch import nn
 
 from hands.errors import ModelFileError
 from hands.models.keypoints import KP21_FROM_MANO16, TIP_KP21
-from hands.models.lbs import batch_rodrigues, lbs
+from hands.models.lbs import lbs
 from hands.models.mano_io import HandModelData, hand_model_id, load_hand_model_data
+from hands.models.rotations import axis_angle_to_matrix
 
 __all__ = ["HandModel", "HandModelData", "HandOutput", "hand_model_id", "load_hand_model"]
 
@@ -226,7 +229,7 @@ class HandModel(nn.Module):
 
     def rotation_matrices(self, output: HandOutput) -> torch.Tensor:
         """Local joint rotations of an output: ``(B, 16, 3, 3)``."""
-        return batch_rodrigues(output.full_pose.reshape(-1, 3)).reshape(-1, 16, 3, 3)
+        return axis_angle_to_matrix(output.full_pose.reshape(-1, 16, 3))
 
 
 def load_hand_model(

@@ -45,7 +45,8 @@ import numpy as np
 
 from hands.data.cache import fingerprint as _fingerprint
 from hands.data.depth import CROP_SIZE, CUBE_MM, crop_transform, kinect_noise, lift_annotations
-from hands.data.nyu import LAB_6, keypoints21_to_nyu36
+from hands.data.nyu import keypoints21_to_nyu36
+from hands.models.keypoints import LAB_6
 from hands.papers.modelloss import poses as _poses
 from hands.papers.modelloss.depthset import DEPTH_STEP_MM, DepthSet, cached_depthset, quantize_dmm
 
