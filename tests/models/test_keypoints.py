@@ -54,14 +54,14 @@ def test_bone_lengths_numpy_and_torch_agree_and_differentiate():
 
 def test_every_layer_uses_these_very_objects():
     from hands import metrics
-    from hands.data import nyu, synthetic_depth
+    from hands.data import nyu
     from hands.models import skeleton
     from hands.models.builtin import skeleton as builtin_skeleton
-    from hands.papers.modelloss import evaluate
+    from hands.papers.modelloss import batches, evaluate, synthetic
 
     assert metrics.KEYPOINT_PARENTS is kp.KEYPOINT_PARENTS and metrics.bone_lengths is kp.bone_lengths
     assert nyu.LAB_6 is kp.LAB_6 and nyu.MATCH_11 is kp.MATCH_11 and nyu.KEYPOINT_SUBSETS is kp.KEYPOINT_SUBSETS
-    assert synthetic_depth.LAB_6 is kp.LAB_6
+    assert synthetic.LAB_6 is kp.LAB_6 and batches.LAB_6 is kp.LAB_6
     assert skeleton.N_BONES == kp.N_BONES and not hasattr(skeleton, "bone_lengths_from_keypoints")
     assert tuple(builtin_skeleton.PARENTS) == kp.MANO16_PARENTS
     assert builtin_skeleton.FINGER_ROOTS is kp.FINGER_FIRST_MANO_JOINT

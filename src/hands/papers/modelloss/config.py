@@ -1,13 +1,13 @@
 """Defaults, metrics and curves of the chapter-4 paper (``modelloss``). Cheap to import: no torch.
 
 Spec rows are overrides on :data:`DEFAULTS`. Sections: ``data`` (synthetic datasets, see
-:mod:`hands.data.synthetic_depth`), ``model`` (network and method variant), ``loss`` (energy weights of Eq. 4.3,
+:mod:`hands.papers.modelloss.synthetic`), ``model`` (network and method variant), ``loss`` (energy weights of Eq. 4.3,
 appendix A.1), ``train`` (optimisation and augmentation), ``eval`` and ``trainer`` (passed through to Lightning).
 """
 
 from __future__ import annotations
 
-# --- data: synthetic NYU-like / HANDID-like / HIM-like depth frames (owned by hands.data.synthetic_depth) ----------
+# --- data: synthetic NYU-like / HANDID-like / HIM-like depth frames (owned by hands.papers.modelloss.synthetic) -
 DATA = {
     "train_set": "nyu",  # "nyu": NYU-like labelled training subject; "him": HIM-like only (cross-benchmark, Fig. 4.8)
     "handid": True,  # mix HANDID-like frames (wrist + 5 tips, occluded ones 2-D only); NYU:HANDID = 3:1 per batch
