@@ -53,6 +53,9 @@ class Paper:
         defaults: ``"module:attribute"`` of the nested default config (a dict) that rows override.
         metrics: ``"module:attribute"`` of a dict ``metric key -> (unit, description)`` the paper produces.
         curves: ``"module:attribute"`` of a dict ``curve name -> description`` (optional).
+        ranges: ``"module:attribute"`` of a dict ``dotted key -> allowed values`` (optional): interval notation
+            such as ``"[1, inf)"`` / ``"(0, inf)"`` / ``"[0, 1]"`` or a tuple of choices
+            (:func:`hands.harness.config.parse_range`); checked for spec rows, profiles and ``--set``.
         version: bump when a change of the paper's code changes results; part of every config hash so that
             an old run is not reused for new code.
         open_sections: config sections whose keys are free-form (passed through, e.g. ``trainer`` to Lightning).
@@ -67,6 +70,7 @@ class Paper:
     defaults: str
     metrics: str
     curves: str | None = None
+    ranges: str | None = None
     version: str = "1"
     open_sections: tuple[str, ...] = ("trainer",)
     uses_hand_model: bool = True
@@ -90,6 +94,9 @@ class Paper:
     def load_curves(self) -> Mapping[str, str]:
         return self._load(self.curves) if self.curves else {}
 
+    def load_ranges(self) -> Mapping[str, Any]:
+        return self._load(self.ranges) if self.ranges else {}
+
     def load_run_row(self) -> Callable[..., Mapping[str, float]]:
         return self._load(self.run_row)
 
@@ -105,6 +112,7 @@ _BUILTIN: tuple[Paper, ...] = (
         defaults="hands.papers.modelloss.config:DEFAULTS",
         metrics="hands.papers.modelloss.config:METRICS",
         curves="hands.papers.modelloss.config:CURVES",
+        ranges="hands.papers.modelloss.config:RANGES",
         version="1",
     ),
 )

@@ -182,7 +182,10 @@ def test_seeds_option_aggregates_mean_and_std(toy_project):
         (["--rows", "Nothing"], "--rows 'Nothing' matches no row of table T.1"),
         (["--data", "/no/such/dir"], "/no/such/dir: no such data folder"),
         (["--hand-model", "/no/such/MANO_RIGHT.pkl"], "/no/such/MANO_RIGHT.pkl: no such hand model file"),
-        (["--seeds", "0"], "--seeds 0: must be at least 1"),
+        (["--seeds", "0"], "--seeds 0: must be between 1 and 100"),
+        (["--seeds", "1000000000000"], "--seeds 1000000000000: must be between 1 and 100"),
+        (["--set", "train.lr=-1"], "--set train.lr: must be > 0, got -1 (table T.1)"),
+        (["--set", "train.epochs=0", "--dry-run"], "--set train.epochs: must be >= 1, got 0 (table T.1)"),
     ],
 )
 def test_bad_options_exit_2_one_line(toy_project, capsys, args, message):

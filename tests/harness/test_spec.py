@@ -99,6 +99,18 @@ CASES = [
         "rows[3].overrides: a published_only row runs nothing",
     ),
     (lambda d: d.update({"data": {"noise": "loud"}}), "data.noise: expected a number, got 'loud'"),
+    # ranges from the paper's RANGES metadata (toy: lr > 0, epochs >= 1, noise >= 0)
+    (lambda d: d["rows"][2]["overrides"]["train"].update({"lr": 0}), "rows[2].overrides.train.lr: must be > 0, got 0"),
+    (
+        lambda d: d["profiles"]["tiny"]["overrides"].update({"train.epochs": -1}),
+        "profiles.tiny.overrides.train.epochs: must be >= 1, got -1",
+    ),
+    (lambda d: d.update({"data": {"noise": -0.5}}), "data.noise: must be >= 0, got -0.5"),
+    (lambda d: d.update({"defaults": {"model.hidden": 0}}), "defaults.model.hidden: must be >= 1, got 0"),
+    (
+        lambda d: d["profiles"]["full"].update({"seeds": 10**12}),
+        "profiles.full.seeds: must be <= 100, got 1000000000000",
+    ),
 ]
 
 
@@ -132,6 +144,70 @@ def test_valid_spec_loads():
 def test_unparseable_specs(tmp_path, text, expected):
     with pytest.raises(SpecError, match=expected):
         load_spec(write(tmp_path, text))
+
+
+def _bomb(levels: int = 9) -> str:
+    """A "billion laughs" YAML: 9 levels of 9-fold aliases expand to 9**9 nodes (a few hundred bytes of text)."""
+    lines = ["    l0: &l0 [lol, lol, lol, lol, lol, lol, lol, lol, lol]"]
+    for i in range(1, levels):
+        lines.append(f"    l{i}: &l{i} [" + ", ".join([f"*l{i - 1}"] * 9) + "]")
+    return "\n".join(lines) + "\n"
+
+
+def _with_defaults(section: str) -> str:
+    return TOY_SPEC.read_text().replace("data:\n  noise: 0.1\n", "data:\n  noise: 0.1\ndefaults:\n" + section)
+
+
+HOSTILE = {
+    # the open trainer: section is free-form (passed to Lightning): the bomb used to hang validate/list/reproduce
+    "alias bomb in trainer": (
+        _with_defaults("  trainer:\n" + _bomb()),
+        "invalid YAML at line 1, column 1: aliases expand the document by more than 10000 nodes",
+    ),
+    "recursive alias": (
+        _with_defaults("  trainer:\n    loop: &loop [1, *loop]\n"),
+        "an alias refers to the node that contains it",
+    ),
+    "5000-deep nesting": (
+        _with_defaults("  trainer:\n    deep: " + "[" * 5000 + "]" * 5000 + "\n"),
+        "nesting deeper than 64 levels",
+    ),
+    "two overrides in one row": (
+        TOY_SPEC.read_text().replace(
+            "  - name: Small\n    overrides:\n      model.hidden: 2\n",
+            "  - name: Small\n    overrides:\n      model.hidden: 2\n    overrides:\n      train.lr: 0.5\n",
+        ),
+        "invalid YAML at line 12, column 5: duplicate key 'overrides'",
+    ),
+}
+
+
+@pytest.mark.parametrize("name", list(HOSTILE))
+def test_hostile_yaml_fails_fast_with_one_line(tmp_path, name):
+    import time
+
+    text, expected = HOSTILE[name]
+    path = write(tmp_path, text)
+    started = time.perf_counter()
+    with pytest.raises(SpecError) as exc:
+        load_spec(path)
+    assert time.perf_counter() - started < 5
+    assert "\n" not in str(exc.value) and expected in str(exc.value), str(exc.value)
+
+
+@pytest.mark.parametrize("command", ["validate", "list", "reproduce"])
+def test_alias_bomb_cli_one_line_exit_2(tmp_path, command):
+    exp = tmp_path / "experiments"
+    exp.mkdir()
+    write(exp, HOSTILE["alias bomb in trainer"][0])
+    args = [command, "--root", str(tmp_path)] + (["T.1", "--profile", "tiny"] if command == "reproduce" else [])
+    proc = subprocess.run(
+        [sys.executable, "-m", "hands", *args], capture_output=True, text=True, cwd=tmp_path, timeout=120
+    )
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr + proc.stdout
+    out = proc.stdout if command == "list" else proc.stderr
+    line = next(x for x in out.splitlines() if "alias bomb" in x)
+    assert "table-T.1.yaml: invalid YAML at line" in line
 
 
 def test_missing_and_binary_spec(tmp_path):

@@ -24,6 +24,7 @@ METRICS = {
     "train_loss": ("", "last training loss"),
 }
 CURVES = {"loss": "training loss per epoch"}
+RANGES = {"train.lr": "(0, inf)", "train.epochs": "[1, inf)", "data.noise": "[0, inf)", "model.hidden": "[1, inf)"}
 
 PAPER = Paper(
     name="toy",
@@ -34,6 +35,7 @@ PAPER = Paper(
     defaults="toy_paper:DEFAULTS",
     metrics="toy_paper:METRICS",
     curves="toy_paper:CURVES",
+    ranges="toy_paper:RANGES",
     uses_hand_model=False,
 )
 

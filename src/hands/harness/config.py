@@ -3,7 +3,10 @@
 A config is a nested dict of plain YAML values (numbers, strings, booleans, lists, dicts, null). Rows, profiles and
 ``--set`` are *overrides*: partial nested dicts (or dotted keys, ``{"loss.dissim": 0}``) merged onto the paper's
 defaults. Every override is checked against the type of the default it replaces, so that a typo or a wrong type is
-one clear line before anything trains.
+one clear line before anything trains; a paper may also declare the *range* of a key (``RANGES`` beside its
+defaults: ``{"train.steps": "[1, inf)", "train.lr": "(0, inf)"}``, see :class:`Range`), checked the same way for
+spec rows, profiles and ``--set``. Spec files are parsed by a hardened loader (:func:`yaml_loader`): duplicate keys,
+deep nesting and alias bombs are one-line errors.
 """
 
 from __future__ import annotations
@@ -11,7 +14,10 @@ from __future__ import annotations
 import copy
 import hashlib
 import json
+import math
+import re
 from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
 from typing import Any
 
 _MISSING = object()
@@ -123,6 +129,79 @@ def check_overrides(
             raise OverrideError(path, f"expected {expected or _type_name(default)}, got {_describe(value)}")
 
 
+@dataclass(frozen=True)
+class Range:
+    """The allowed values of one config key: an interval (numbers) or a set of choices (any YAML scalar).
+
+    Written in a paper's ``RANGES`` dict (dotted key -> spec) as interval notation, ``"[1, inf)"`` (>= 1),
+    ``"(0, inf)"`` (> 0), ``"[0, 1]"`` (a probability), ``"(0, 1)"`` ... or as a list/tuple of allowed values,
+    ``("proposed", "kinematic", "direct")``. See :func:`parse_range`.
+    """
+
+    low: float = -math.inf
+    high: float = math.inf
+    low_open: bool = False
+    high_open: bool = False
+    choices: tuple[Any, ...] | None = None
+
+    def problem(self, value: Any) -> str | None:
+        """None if ``value`` is allowed (null always is: it unsets), else the reason, e.g. ``must be >= 1``."""
+        if value is None:
+            return None
+        if self.choices is not None:
+            return None if value in self.choices else "must be one of " + ", ".join(map(repr, self.choices))
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            return None  # a wrong type is check_overrides' business
+        low_ok = value > self.low if self.low_open else value >= self.low
+        high_ok = value < self.high if self.high_open else value <= self.high
+        if low_ok and high_ok and not math.isnan(value):
+            return None
+        if self.high == math.inf:
+            return f"must be {'>' if self.low_open else '>='} {self.low:g}"
+        if self.low == -math.inf:
+            return f"must be {'<' if self.high_open else '<='} {self.high:g}"
+        return f"must be in {str(self)}"
+
+    def __str__(self) -> str:
+        if self.choices is not None:
+            return "{" + ", ".join(map(repr, self.choices)) + "}"
+        return f"{'(' if self.low_open else '['}{self.low:g}, {self.high:g}{')' if self.high_open else ']'}"
+
+
+_INTERVAL = re.compile(r"^\s*([\[(])\s*([^,\s]+)\s*,\s*([^,\s\])]+)\s*([\])])\s*$")
+
+
+def parse_range(spec: Any) -> Range:
+    """``"[1, inf)"`` -> ``Range(1, inf, high_open=True)``; a list/tuple -> choices. ValueError if malformed."""
+    if isinstance(spec, Range):
+        return spec
+    if isinstance(spec, (list, tuple, set, frozenset)):
+        return Range(choices=tuple(spec))
+    match = _INTERVAL.match(spec) if isinstance(spec, str) else None
+    if not match:
+        raise ValueError(f"range {spec!r}: expected interval notation such as '[1, inf)' or a tuple of choices")
+    low, high = float(match.group(2)), float(match.group(3))
+    if not low <= high:
+        raise ValueError(f"range {spec!r}: the lower bound exceeds the upper one")
+    return Range(low, high, match.group(1) == "(", match.group(4) == ")")
+
+
+def check_ranges(config: Mapping[str, Any], ranges: Mapping[str, Any]) -> None:
+    """Raise :class:`OverrideError` if a value of ``config`` (nested or dotted) is outside its range.
+
+    ``ranges`` maps dotted keys (``"train.steps"``) to :class:`Range` objects or their notation (see
+    :func:`parse_range`); keys without a range are free. Works on a full config as well as on overrides.
+    """
+    if not ranges:
+        return
+    parsed = {key: parse_range(spec) for key, spec in ranges.items()}
+    for key, value in flatten(config).items():
+        rng = parsed.get(key)
+        reason = rng.problem(value) if rng is not None else None
+        if reason:
+            raise OverrideError(key, f"{reason}, got {_describe(value)}")
+
+
 def _describe(value: Any) -> str:
     if isinstance(value, str):
         return repr(value)
@@ -131,15 +210,101 @@ def _describe(value: Any) -> str:
     return repr(value) if not isinstance(value, bool) else str(value).lower()
 
 
-def yaml_loader():
-    """A YAML 1.2-style safe loader: only ``true``/``false`` are booleans (``yes``, ``no``, ``on``, ``off`` stay
-    strings, so that ``dissim: yes`` is reported as the string it looks like), and ``1e-4`` is a float."""
-    import re
+#: Limits of :func:`load_yaml`: a spec is a few hundred nodes deep-copied, merged and hashed, so anything near
+#: these limits is an attack or an accident, refused with one line before it can hang or exhaust the stack.
+MAX_YAML_DEPTH = 64  # nested mappings/sequences
+MAX_ALIAS_EXPANSION = 10_000  # nodes that aliases add when the document is expanded (a "billion laughs" bomb)
 
+
+def yaml_loader():
+    """A hardened YAML 1.2-style safe loader.
+
+    * only ``true``/``false`` are booleans (``yes``, ``no``, ``on``, ``off`` stay strings, so that ``dissim: yes``
+      is reported as the string it looks like), and ``1e-4`` is a float;
+    * a key written twice in one mapping is an error naming the key (PyYAML silently keeps the last one);
+    * nesting deeper than :data:`MAX_YAML_DEPTH` is an error (PyYAML's composer would raise RecursionError);
+    * aliases may add at most :data:`MAX_ALIAS_EXPANSION` nodes to the expanded document, and may not refer to
+      themselves (PyYAML builds shared objects, but every later merge, deep copy or hash expands them).
+
+    Errors are :class:`yaml.MarkedYAMLError` subclasses with a ``problem`` and a ``problem_mark`` (line, column).
+    """
     import yaml
+    from yaml.composer import ComposerError
+    from yaml.constructor import ConstructorError
+    from yaml.nodes import MappingNode, ScalarNode, SequenceNode
 
     class Loader(yaml.SafeLoader):
-        pass
+        _depth = 0
+
+        def compose_node(self, parent, index):
+            if self.check_event(yaml.MappingStartEvent, yaml.SequenceStartEvent):
+                if self._depth >= MAX_YAML_DEPTH:
+                    mark = self.peek_event().start_mark
+                    raise ComposerError(None, None, f"nesting deeper than {MAX_YAML_DEPTH} levels", mark)
+            self._depth += 1
+            try:
+                return super().compose_node(parent, index)
+            finally:
+                self._depth -= 1
+
+        def compose_document(self):
+            node = super().compose_document()
+            _check_expansion(node)
+            return node
+
+        def construct_mapping(self, node, deep=False):
+            if isinstance(node, MappingNode):
+                seen: set = set()
+                for key_node, _ in node.value:
+                    if key_node.tag == "tag:yaml.org,2002:merge" or not isinstance(key_node, ScalarNode):
+                        continue  # merge keys (<<) may repeat keys; complex keys are refused by SafeConstructor
+                    key = self.construct_object(key_node, deep=True)
+                    if key in seen:
+                        raise ConstructorError(
+                            "while constructing a mapping",
+                            node.start_mark,
+                            f"duplicate key {key!r}",
+                            key_node.start_mark,
+                        )
+                    seen.add(key)
+            return super().construct_mapping(node, deep=deep)
+
+    def _check_expansion(root) -> None:
+        sizes: dict[int, int] = {}
+        active: set[int] = set()
+        literal: set[int] = set()
+
+        def size(node) -> int:  # nodes of the fully expanded tree below ``node`` (recursion: depth is capped)
+            key = id(node)
+            if key in sizes:
+                return sizes[key]
+            if key in active:
+                raise ComposerError(None, None, "an alias refers to the node that contains it", node.start_mark)
+            literal.add(key)
+            if isinstance(node, (SequenceNode, MappingNode)):
+                active.add(key)
+                children = node.value if isinstance(node, SequenceNode) else [n for kv in node.value for n in kv]
+                total = 1
+                for child in children:
+                    total += size(child)
+                    if total > MAX_ALIAS_EXPANSION + 100_000:
+                        break  # already hopeless: stop counting
+                active.discard(key)
+            else:
+                total = 1
+            sizes[key] = total
+            return total
+
+        if root is None:
+            return
+        expanded = size(root)
+        if expanded - len(literal) > MAX_ALIAS_EXPANSION:
+            raise ComposerError(
+                None,
+                None,
+                f"aliases expand the document by more than {MAX_ALIAS_EXPANSION} nodes (an alias bomb?)",
+                root.start_mark,
+            )
 
     Loader.yaml_implicit_resolvers = {k: list(v) for k, v in yaml.SafeLoader.yaml_implicit_resolvers.items()}
     for first in list(Loader.yaml_implicit_resolvers):
@@ -154,10 +319,17 @@ def yaml_loader():
     return Loader
 
 
+_LOADER = None
+
+
 def load_yaml(text: str) -> Any:
+    """Parse one YAML document with :func:`yaml_loader` (raises ``yaml.YAMLError`` on any problem)."""
     import yaml
 
-    return yaml.load(text, Loader=yaml_loader())  # noqa: S506 - a SafeLoader subclass
+    global _LOADER
+    if _LOADER is None:
+        _LOADER = yaml_loader()
+    return yaml.load(text, Loader=_LOADER)  # noqa: S506 - a SafeLoader subclass
 
 
 def parse_set(item: str) -> dict[str, Any]:

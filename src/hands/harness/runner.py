@@ -22,11 +22,19 @@ from typing import Any
 
 from hands.errors import HandsError, SpecError
 from hands.harness import claims as claims_mod
-from hands.harness.config import OverrideError, check_overrides, flatten, merge, parse_set, stable_hash
+from hands.harness.config import (
+    OverrideError,
+    check_overrides,
+    check_ranges,
+    flatten,
+    merge,
+    parse_set,
+    stable_hash,
+)
 from hands.harness.context import RowContext, quiet_training
 from hands.harness.project import Project, data_fingerprint, file_id, git_state, package_versions
 from hands.harness.results import RowResult, RunRecord, TableResult
-from hands.harness.spec import Row, Spec, available_specs, load_spec, spec_path
+from hands.harness.spec import MAX_SEEDS, Row, Spec, available_specs, load_spec, spec_path
 from hands.harness.tables import write_table
 
 
@@ -138,14 +146,15 @@ def build_plan(project: Project, specs: list[Spec], opts: Options, hand_model_id
             raise SpecError(f"{spec.path}: profiles: no profile '{opts.profile}'")
         profile = spec.profiles[opts.profile]
         n_seeds = opts.seeds if opts.seeds is not None else profile.seeds
-        if n_seeds < 1:
-            raise HandsError(f"--seeds {n_seeds}: must be at least 1")
+        if not 1 <= n_seeds <= MAX_SEEDS:
+            raise HandsError(f"--seeds {n_seeds}: must be between 1 and {MAX_SEEDS}")
         seeds = list(range(n_seeds))
         defaults = spec.paper.load_defaults()
         base = merge(merge(defaults, spec.base_overrides()), profile.overrides)
         if sets:
             try:
                 check_overrides(defaults, sets, spec.paper.open_sections)
+                check_ranges(sets, spec.paper.load_ranges())
             except OverrideError as exc:
                 raise HandsError(f"--set {exc.path}: {exc.message} (table {spec.table})") from None
         items = []

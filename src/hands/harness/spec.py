@@ -19,10 +19,20 @@ from pathlib import Path
 from typing import Any
 
 from hands.errors import SpecError
-from hands.harness.config import OverrideError, check_overrides, expand_dotted, load_yaml, merge, stable_hash
+from hands.harness.config import (
+    OverrideError,
+    check_overrides,
+    check_ranges,
+    expand_dotted,
+    load_yaml,
+    merge,
+    stable_hash,
+)
 from hands.registry import Paper, get_paper
 
-PROFILES = ("tiny", "smoke", "full")
+PROFILES = ("tiny", "smoke", "full")  # in increasing budget: a table is never replaced by one of a lower profile
+#: The most seeds a profile or ``--seeds`` may ask for (every seed trains every row once).
+MAX_SEEDS = 100
 
 #: claim kind -> (required fields, optional fields). Row fields name rows, ``column`` names a column label.
 CLAIM_KINDS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
@@ -160,11 +170,13 @@ class _Checker:
             raise self.fail(key, f"expected a number, got {_kind(value)}")
         return float(value)
 
-    def integer(self, value: Any, key: str, minimum: int | None = None) -> int:
+    def integer(self, value: Any, key: str, minimum: int | None = None, maximum: int | None = None) -> int:
         if isinstance(value, bool) or not isinstance(value, int):
             raise self.fail(key, f"expected an integer, got {_kind(value)}")
         if minimum is not None and value < minimum:
             raise self.fail(key, f"must be >= {minimum}, got {value}")
+        if maximum is not None and value > maximum:
+            raise self.fail(key, f"must be <= {maximum}, got {value}")
         return value
 
     def boolean(self, value: Any, key: str) -> bool:
@@ -235,6 +247,7 @@ def load_spec(path: str | Path) -> Spec:
         raise ck.fail("table", f"paper '{paper_name}' does not produce table {table}")
     defaults = paper.load_defaults()
     metrics = paper.load_metrics()
+    ranges = paper.load_ranges()
 
     def checked(overrides: Any, key: str, base: Mapping[str, Any]) -> dict[str, Any]:
         if overrides is None:
@@ -244,6 +257,7 @@ def load_spec(path: str | Path) -> Spec:
         try:
             nested = expand_dotted(overrides)
             check_overrides(base, nested, paper.open_sections)
+            check_ranges(nested, ranges)
         except OverrideError as exc:
             raise ck.fail(_join(key, exc.path), exc.message) from None
         return nested
@@ -297,7 +311,7 @@ def load_spec(path: str | Path) -> Spec:
         p = ck.mapping(praw[name], key, ("seeds",), ("overrides",))
         profiles[name] = Profile(
             name=name,
-            seeds=ck.integer(p["seeds"], f"{key}.seeds", minimum=1),
+            seeds=ck.integer(p["seeds"], f"{key}.seeds", minimum=1, maximum=MAX_SEEDS),
             overrides=checked(p.get("overrides"), f"{key}.overrides", base),
         )
 

@@ -71,6 +71,38 @@ DEFAULTS = {
     "trainer": {"accelerator": "cpu", "devices": 1},
 }
 
+#: dotted key -> allowed values, checked for spec rows, profiles and ``--set`` before anything runs (and in
+#: ``--dry-run``): interval notation (``"[1, inf)"`` is >= 1, ``"(0, inf)"`` is > 0, ``"[0, 1]"`` a fraction) or a
+#: tuple of choices; see :class:`hands.harness.config.Range`. Keys left out are only type-checked.
+RANGES = {
+    "data.train_set": ("nyu", "him"),
+    "data.n_train": "[1, inf)",
+    "data.n_handid": "[0, inf)",
+    "data.n_him": "[0, inf)",
+    "data.n_test": "[1, inf)",
+    "data.n_him_test": "[1, inf)",
+    "data.seed": "[0, inf)",
+    "data.aug_rotation_deg": "[0, 180]",
+    "data.aug_translation_px": "[0, inf)",
+    "data.aug_depth_mm": "[0, inf)",
+    "model.method": ("proposed", "kinematic", "direct", "ground_truth"),
+    "model.width": "[1, inf)",
+    "model.supervision": ("lab6", "all21"),
+    "model.rotation": ("6d", "euler"),
+    "loss.dissim": "[0, inf)",
+    "loss.collision": "[0, inf)",
+    "loss.bone": "[0, inf)",
+    "loss.lim": "[0, inf)",
+    "loss.joint": "[0, inf)",
+    "loss.slack_mm": "[0, inf)",
+    "train.steps": "[1, inf)",
+    "train.batch_size": "[1, inf)",
+    "train.lr": "(0, inf)",
+    "train.quadtree_threshold_mm": "(0, inf)",
+    "train.n_image_gaussians": "[1, inf)",
+    "eval.pcf_max_mm": "(0, inf)",
+}
+
 #: metric key -> (unit, description). Every row returns all that apply to its method.
 METRICS = {
     "unlab15_mm": ("mm", "mean per-joint error over the 15 unlabelled keypoints (NYU-like test)"),
