@@ -101,7 +101,7 @@ def build_parser() -> argparse.ArgumentParser:
 def cmd_list(args) -> int:
     from hands.harness.project import find_project
     from hands.harness.spec import available_specs, load_spec
-    from hands.harness.tables import read_summary
+    from hands.harness.tables import describe, summaries
     from hands.registry import THESIS_PAPERS, THESIS_TABLES, papers
 
     project = find_project(args.root)
@@ -124,15 +124,10 @@ def cmd_list(args) -> int:
             lines.append(f"{table:<7} {'?':<22} {'-':>4}  invalid spec: {exc}")
             continue
         label = f"{spec.paper.name} (ch. {spec.paper.chapter})" if spec.paper.chapter else spec.paper.name
-        summary = read_summary(project.tables, table)
-        if summary:
-            prov = summary.get("provenance", {})
-            last = f"{summary.get('profile')} · {prov.get('started', '?')} · claims {summary.get('score')} hold"
-            failed = [r["name"] for r in summary.get("rows", []) if r.get("status") == "failed"]
-            if failed:
-                last += f" · {len(failed)} failed row(s)"
-        else:
-            last = "never reproduced"
+        found = summaries(project.tables, table)  # tables/ (full) and tables/<profile>/, highest profile first
+        last = describe(found[0]) if found else "never reproduced"
+        if len(found) > 1:
+            last += " · also " + ", ".join(f"{s.get('profile')} (claims {s.get('score')})" for s in found[1:])
         lines.append(f"{table:<7} {label:<22} {len(spec.rows):>4}  {last}")
     print("\n".join(lines))
     return 2 if bad else 0
@@ -195,7 +190,11 @@ def cmd_ui(args) -> int:
         Path(uri.removeprefix("sqlite:///")).parent.mkdir(parents=True, exist_ok=True)
         project.artifact_root.mkdir(parents=True, exist_ok=True)
         cmd += ["--default-artifact-root", project.artifact_root.resolve().as_uri()]
-    print(f"MLflow UI for {uri} at http://127.0.0.1:{args.port}  (Ctrl-C to stop)", flush=True)
+    from hands.harness.tracking import redact_uri
+
+    # MLflow 3's UI opens in its GenAI mode unless the URL (or the browser's last choice) asks for machine learning
+    url = f"http://127.0.0.1:{args.port}/#/experiments?workflowType=machine_learning"
+    print(f"MLflow UI for {redact_uri(uri)} at {url}  (Ctrl-C to stop)", flush=True)
     # the server runs in its own process group (it starts workers of its own), stopped as a whole on Ctrl-C or SIGTERM
     proc = subprocess.Popen(cmd, start_new_session=True)
 

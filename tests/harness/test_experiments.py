@@ -83,7 +83,7 @@ def test_spec_runs_in_tiny_profile(tmp_path, table, path):
     shutil.copy(path, tmp_path / "experiments")
     code = main(["reproduce", table, "--profile", "tiny", "--root", str(tmp_path)])
     assert code == 0
-    assert (tmp_path / "tables" / f"table-{table}.md").exists()
+    assert (tmp_path / "tables" / "tiny" / f"table-{table}.md").exists()
 
 
 def test_shared_rows_resolve_to_one_config_per_profile():

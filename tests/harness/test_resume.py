@@ -55,7 +55,7 @@ def test_killed_run_resumes(toy_project, tmp_path):
     assert sorted(computed) == ["Full", "Slow lr", "Slow lr", "Small"]  # the killed one + its recomputation
     reused = sorted(r.data.tags["hands.row"] for r in after if r.data.tags.get("hands.origin") == "reused")
     assert reused == ["Full", "Small"]
-    assert "| Slow lr |" in (toy_project / "tables" / "table-T.1.md").read_text()
+    assert "| Slow lr |" in (toy_project / "tables" / "tiny" / "table-T.1.md").read_text()
 
 
 def test_ctrl_c_marks_runs_killed_and_exits_130(toy_project, tmp_path):

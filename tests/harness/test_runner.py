@@ -24,10 +24,10 @@ def reproduce(project_dir, *args):
 
 def test_end_to_end_parent_children_params_tags_artifacts(toy_project):
     assert reproduce(toy_project) == 0
-    md = (toy_project / "tables" / "table-T.1.md").read_text()
-    assert "| Full |" in md and "## Claims" in md and "![loss](table-T.1-loss.png)" in md
-    assert (toy_project / "tables" / "table-T.1-bars.png").stat().st_size > 1000
-    summary = json.loads((toy_project / "tables" / "table-T.1.json").read_text())
+    md = (toy_project / "tables" / "tiny" / "table-T.1.md").read_text()
+    assert "| Full |" in md and "## Claims" in md and "![loss](table-T.1-fig2-loss.png)" in md
+    assert (toy_project / "tables" / "tiny" / "table-T.1-fig1-bars.png").stat().st_size > 1000
+    summary = json.loads((toy_project / "tables" / "tiny" / "table-T.1.json").read_text())
     assert summary["profile"] == "tiny" and len(summary["claims"]) == 5
 
     parents = runs(toy_project, **{"hands.kind": "table"})
@@ -50,7 +50,7 @@ def test_end_to_end_parent_children_params_tags_artifacts(toy_project):
         "table/table-T.1.md",
         "table/table-T.1.csv",
         "table/table-T.1.json",
-        "table/table-T.1-bars.png",
+        "table/table-T.1-fig1-bars.png",
     } <= artifacts
 
     children = runs(toy_project, **{"hands.kind": "row"})
@@ -70,12 +70,12 @@ def test_end_to_end_parent_children_params_tags_artifacts(toy_project):
 
 def test_resume_reuses_and_force_recomputes(toy_project):
     assert reproduce(toy_project) == 0
-    first = (toy_project / "tables" / "table-T.1.csv").read_text()
+    first = (toy_project / "tables" / "tiny" / "table-T.1.csv").read_text()
     assert reproduce(toy_project) == 0
     assert len(runs(toy_project, **{"hands.origin": "computed"})) == 3
     reused = runs(toy_project, **{"hands.origin": "reused"})
     assert len(reused) == 3 and all(r.data.tags["hands.reused_from"] for r in reused)
-    assert (toy_project / "tables" / "table-T.1.csv").read_text() == first
+    assert (toy_project / "tables" / "tiny" / "table-T.1.csv").read_text() == first
     assert reproduce(toy_project, "--force", "--rows", "^Small$") == 0
     assert len(runs(toy_project, **{"hands.origin": "computed"})) == 4
     assert len(runs(toy_project, **{"hands.kind": "table"})) == 3
@@ -84,7 +84,7 @@ def test_resume_reuses_and_force_recomputes(toy_project):
 def test_rows_filter_and_set_change_the_config_hash(toy_project):
     assert reproduce(toy_project, "--rows", "Full") == 0
     assert [r.data.tags["hands.row"] for r in runs(toy_project, **{"hands.origin": "computed"})] == ["Full"]
-    md = (toy_project / "tables" / "table-T.1.md").read_text()
+    md = (toy_project / "tables" / "tiny" / "table-T.1.md").read_text()
     assert "| Small | n/a |" in md  # not selected and never run: shown, not invented
     assert reproduce(toy_project, "--rows", "Full", "--set", "train.lr=0.02") == 0
     computed = runs(toy_project, **{"hands.origin": "computed"})
@@ -105,7 +105,7 @@ def test_failure_isolation(toy_project, capsys):
     failed = runs(toy_project, **{"hands.row": "Slow lr"})[0]
     assert failed.info.status == "FAILED"
     assert failed.data.tags["hands.error"].startswith("FloatingPointError")
-    md = (toy_project / "tables" / "table-T.1.md").read_text()
+    md = (toy_project / "tables" / "tiny" / "table-T.1.md").read_text()
     assert "| Slow lr | failed |" in md and "## Failed rows" in md
     assert "| ? |" in md  # the claims that need the failed row cannot be checked
     assert "| ✓ | Full has the lowest MSE" not in md  # best-of needs every row
@@ -132,23 +132,23 @@ def test_determinism_identical_csv(tmp_path, toy_project):
     shutil.copytree(toy_project / "experiments", other / "experiments")
     assert reproduce(toy_project) == 0
     assert reproduce(other) == 0
-    a = (toy_project / "tables" / "table-T.1.csv").read_text()
-    b = (other / "tables" / "table-T.1.csv").read_text()
+    a = (toy_project / "tables" / "tiny" / "table-T.1.csv").read_text()
+    b = (other / "tables" / "tiny" / "table-T.1.csv").read_text()
     assert a == b
     assert "0." in a
 
 
 def test_tables_rerender_from_store(toy_project):
     assert reproduce(toy_project) == 0
-    csv = (toy_project / "tables" / "table-T.1.csv").read_text()
-    md = (toy_project / "tables" / "table-T.1.md").read_text()
-    for f in (toy_project / "tables").iterdir():
+    csv = (toy_project / "tables" / "tiny" / "table-T.1.csv").read_text()
+    md = (toy_project / "tables" / "tiny" / "table-T.1.md").read_text()
+    for f in (toy_project / "tables" / "tiny").iterdir():
         f.unlink()
     assert main(["tables", "T.1", "--root", str(toy_project)]) == 0
-    assert (toy_project / "tables" / "table-T.1.csv").read_text() == csv
-    again = (toy_project / "tables" / "table-T.1.md").read_text()
+    assert (toy_project / "tables" / "tiny" / "table-T.1.csv").read_text() == csv
+    again = (toy_project / "tables" / "tiny" / "table-T.1.md").read_text()
     assert again.split("## Provenance")[0] == md.split("## Provenance")[0]
-    assert (toy_project / "tables" / "table-T.1-loss.png").exists()
+    assert (toy_project / "tables" / "tiny" / "table-T.1-fig2-loss.png").exists()
 
 
 def test_dry_run_runs_nothing(toy_project, capsys):
@@ -164,12 +164,12 @@ def test_dry_run_runs_nothing(toy_project, capsys):
 
 def test_seeds_option_aggregates_mean_and_std(toy_project):
     assert reproduce(toy_project, "--seeds", "2", "--rows", "Full") == 0
-    data = json.loads((toy_project / "tables" / "table-T.1.json").read_text())
+    data = json.loads((toy_project / "tables" / "tiny" / "table-T.1.json").read_text())
     full = next(r for r in data["rows"] if r["name"] == "Full")["cells"]["MSE"]
     assert len(full["values"]) == 2 and full["values"][0] != full["values"][1]
     assert full["mean"] == pytest.approx(sum(full["values"]) / 2)
     assert full["std"] > 0
-    assert " ± " in (toy_project / "tables" / "table-T.1.md").read_text()
+    assert " ± " in (toy_project / "tables" / "tiny" / "table-T.1.md").read_text()
 
 
 @pytest.mark.parametrize(

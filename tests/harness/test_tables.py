@@ -102,3 +102,30 @@ def test_lower_and_higher_is_better():
 
     higher = replace(col, better="higher")
     assert claims._better(col, 1.0, 2.0) and not claims._better(higher, 1.0, 2.0)
+
+
+def test_claim_within_the_seeds_noise_is_marked():
+    """Full beats Small on MSE by 0.01 while the seeds scatter by ~0.03: ✓ (within noise), not a plain ✓."""
+    noisy = {**GOOD, "Full": [(0.04, 0.17), (0.08, 0.19)], "Small": [(0.05, 0.25), (0.09, 0.23)]}
+    result = make_result(noisy)
+    best = next(c for c in result.claims if c.claim.kind == "best")
+    assert best.holds is True and best.beyond_noise is False and best.mark == "✓ (within noise)"
+    assert best.detail.endswith("; margin 0.010 vs seed spread 0.028 (closest: Small)")
+    better = next(c for c in result.claims if c.claim.kind == "better")  # 0.18 vs 0.51 on MAE: far beyond noise
+    assert better.beyond_noise is True and better.mark == "✓"
+    within = next(c for c in result.claims if c.claim.kind == "within")
+    assert within.beyond_noise is None  # not a comparison between rows
+    assert result.score == "5/5" and result.within_noise == 1
+    md = render_markdown(result)
+    assert "## Claims — 5/5 hold on the reproduction (1 of them within the seeds' noise)" in md
+    assert "| ✓ (within noise) | Full has the lowest MSE |" in md
+    from hands.harness.tables import to_json
+
+    assert [c["beyond_noise"] for c in to_json(result)["claims"]] == [False, True, True, None, None]
+
+
+def test_one_seed_says_nothing_about_noise():
+    one = {name: runs[:1] for name, runs in GOOD.items()}
+    result = make_result(one)
+    assert all(c.beyond_noise is None and c.mark in ("✓", "✗", "?") for c in result.claims)
+    assert "seed spread" not in render_markdown(result)

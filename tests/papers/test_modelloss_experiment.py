@@ -46,7 +46,7 @@ def test_reproduce_on_nyu_format_data(tmp_path, nyu_root):
     row = client.search_runs([exp.experiment_id], filter_string="tags.`hands.kind` = 'row'")[0]
     assert row.data.tags["hands.data_fingerprint"].startswith("user-")
     assert row.data.metrics["all21_mm"] > 0
-    assert str(nyu_root) in (project / "tables" / "table-4.1.md").read_text()
+    assert str(nyu_root) in (project / "tables" / "tiny" / "table-4.1.md").read_text()
 
 
 def test_corrupt_nyu_data_is_one_line(tmp_path, nyu_root, capsys):

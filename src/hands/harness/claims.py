@@ -2,16 +2,26 @@
 
 Claims are data (see :data:`hands.harness.spec.CLAIM_KINDS`); each verdict carries the numbers behind it. A claim
 whose rows did not all produce a value is ``None`` ("could not be checked"), never silently true.
+
+**Noise.** With several seeds, a comparative claim (``best``, ``better``, ``less``, ``greater``) that holds is also
+checked against the seeds' spread (:func:`noise`): every margin it rests on, ``|mean_a - mean_b|``, must exceed the
+pooled sample standard deviation of the two rows, ``sqrt((s_a**2 + s_b**2) / 2)`` (ddof=1). Otherwise the table
+shows "✓ (within noise)". This is the effect-size rule "the difference is larger than the seed-to-seed scatter"
+(Cohen's d > 1), chosen over Welch's t-test because with the 2-3 seeds a reproduction affords a t-test has almost
+no power and its p-value would read as more than it is; it needs no distributional assumption to state.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 
 from hands.harness.results import ClaimResult, TableResult
 from hands.harness.spec import Claim, Column, Spec
 
 Lookup = Callable[[str, Column], float | None]
+#: ``(row, column) -> (std over seeds, number of seeds)``; std is None when there is no value.
+Spread = Callable[[str, Column], tuple[float | None, int]]
 
 
 def _better(column: Column, a: float, b: float) -> bool:
@@ -102,6 +112,43 @@ def check(claim: Claim, spec: Spec, value: Lookup, published: Lookup | None = No
     raise ValueError(claim.kind)  # pragma: no cover
 
 
+def _pairs(claim: Claim, spec: Spec, value: Lookup) -> list[tuple[str, str]]:
+    """The (row, other row) comparisons a comparative claim's verdict rests on."""
+    f = claim.fields
+    if claim.kind == "best":
+        others = f.get("among") or [r.name for r in spec.rows if not r.published_only]
+        return [(f["row"], n) for n in others if n != f["row"]]
+    if claim.kind in ("better", "less", "greater"):
+        return [(f["a"], n) for n in f["b"]]
+    return []
+
+
+def noise(claim: Claim, spec: Spec, value: Lookup, spread: Spread) -> tuple[bool | None, str]:
+    """Whether a comparative claim's margins all exceed the seeds' pooled std (module docstring); with the worst one.
+
+    Returns (None, "") for ``within``/``range`` claims and when a compared row has fewer than 2 seeds.
+    """
+    col = spec.column(claim.fields["column"])
+    worst: tuple[float, float, float, str] | None = None  # (margin / spread, margin, spread, other row)
+    for a, b in _pairs(claim, spec, value):
+        (sa, na), (sb, nb) = spread(a, col), spread(b, col)
+        va, vb = value(a, col), value(b, col)
+        if va is None or vb is None or sa is None or sb is None or na < 2 or nb < 2:
+            return None, ""
+        margin = abs(va - vb)
+        pooled = math.sqrt((sa**2 + sb**2) / 2)
+        ratio = margin / pooled if pooled > 0 else math.inf
+        if worst is None or ratio < worst[0]:
+            worst = (ratio, margin, pooled, b)
+    if worst is None:
+        return None, ""
+    ratio, margin, pooled, other = worst
+    text = f"margin {_fmt(margin, col)} vs seed spread {_fmt(pooled, col)}"
+    if len(_pairs(claim, spec, value)) > 1:
+        text += f" (closest: {other})"
+    return ratio > 1, text
+
+
 def published_lookup(spec: Spec) -> Lookup:
     return lambda name, col: spec.published_value(spec.row(name), col)
 
@@ -113,9 +160,16 @@ def evaluate(result: TableResult) -> list[ClaimResult]:
     def reproduced(name: str, col: Column) -> float | None:
         return result.row_result(name).mean(col)
 
+    def spread(name: str, col: Column) -> tuple[float | None, int]:
+        rr = result.row_result(name)
+        return rr.std(col), len(rr.values(col))
+
     out = []
     for claim in spec.claims:
         holds, detail = check(claim, spec, reproduced)
         on_pub = None if claim.kind == "within" else check(claim, spec, published_lookup(spec))[0]
-        out.append(ClaimResult(claim, statement(claim, spec), holds, detail, on_pub))
+        beyond, why = noise(claim, spec, reproduced, spread) if holds else (None, "")
+        if why:
+            detail += f"; {why}"
+        out.append(ClaimResult(claim, statement(claim, spec), holds, detail, on_pub, beyond))
     return out

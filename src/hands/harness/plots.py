@@ -1,7 +1,13 @@
-"""Figures beside a table: reproduced vs published bars, curves logged by rows, pictures logged by rows."""
+"""Figures beside a table: reproduced vs published bars, curves logged by rows, pictures logged by rows.
+
+Every figure file is named by the table's stem, the figure's 1-based position in the spec's ``figures`` list and
+what it shows (``table-4.3-fig2-pcf-all21.png``, ``table-4.3-fig3-pcf-all21.png``), so two figures of one table
+never share a file, even when they draw the same curve for different rows (Fig. 4.5b and Fig. 4.8).
+"""
 
 from __future__ import annotations
 
+import glob
 import re
 import shutil
 from pathlib import Path
@@ -23,7 +29,8 @@ def _pyplot():
     return plt
 
 
-def bars(result: TableResult, fig: Figure, out: Path) -> Path | None:
+def bars_figure(result: TableResult, fig: Figure):
+    """The matplotlib figure of reproduced (mean, error bar = sample std over seeds) vs published bars, or None."""
     spec = result.spec
     labels = fig.fields.get("columns") or [c.label for c in spec.columns]
     cols = [spec.column(label) for label in labels]
@@ -38,12 +45,15 @@ def bars(result: TableResult, fig: Figure, out: Path) -> Path | None:
         means = [rr.mean(col) for rr in rows]
         stds = [rr.std(col) or 0.0 for rr in rows]
         pubs = [spec.published_value(rr.row, col) for rr in rows]
+        n_seeds = max((len(rr.values(col)) for rr in rows), default=0)
         ax.bar(
             [x - 0.2 for x in xs],
             [m if m is not None else 0 for m in means],
             0.4,
             yerr=stds,
-            label="reproduced",
+            capsize=3,
+            error_kw={"elinewidth": 1.0, "ecolor": "#222222"},
+            label=f"reproduced (mean ± std, {n_seeds} seeds)" if n_seeds > 1 else "reproduced (1 seed)",
             color="#3572a5",
         )
         ax.bar(
@@ -64,8 +74,15 @@ def bars(result: TableResult, fig: Figure, out: Path) -> Path | None:
         fontsize=10,
     )
     f.tight_layout()
+    return f
+
+
+def bars(result: TableResult, fig: Figure, out: Path) -> Path | None:
+    f = bars_figure(result, fig)
+    if f is None:
+        return None
     f.savefig(out, dpi=110)
-    plt.close(f)
+    _pyplot().close(f)
     return out
 
 
@@ -106,19 +123,35 @@ def curves(result: TableResult, fig: Figure, out: Path) -> Path | None:
     return out
 
 
-def render_figures(result: TableResult, tables_dir: Path) -> list[tuple[str, Path]]:
-    """Render the spec's figures (bars by default) beside the table; return (title, path) pairs."""
+def figure_file(stem: str, index: int, fig: Figure, row_name: str = "") -> str:
+    """The file name of the spec's ``index``-th figure (1-based): unique within the table."""
+    if fig.kind == "bars":
+        what = "bars"
+    elif fig.kind == "curves":
+        what = slug(fig.fields["curve"])
+    else:
+        what = f"{slug(row_name)}-{slug(Path(fig.fields['artifact']).stem)}"
+    suffix = Path(fig.fields["artifact"]).suffix if fig.kind == "image" else ".png"
+    return f"{stem}-fig{index}-{what}{suffix or '.png'}"
+
+
+def render_figures(result: TableResult, tables_dir: Path, stem: str | None = None) -> list[tuple[str, Path]]:
+    """Render the spec's figures (bars by default) beside the table; return (title, path) pairs.
+
+    Figure files of an earlier rendering of the same ``stem`` that this rendering does not produce (renamed or
+    removed figures) are deleted, so the folder holds what the Markdown shows.
+    """
     spec = result.spec
     figs = spec.figures or [Figure("bars", {})]
     made: list[tuple[str, Path]] = []
     tables_dir.mkdir(parents=True, exist_ok=True)
-    stem = f"table-{spec.table}"
-    for fig in figs:
+    stem = stem or f"table-{spec.table}"
+    for index, fig in enumerate(figs, start=1):
         if fig.kind == "bars":
-            path = bars(result, fig, tables_dir / f"{stem}-bars.png")
+            path = bars(result, fig, tables_dir / figure_file(stem, index, fig))
             title = fig.fields.get("title", "Reproduced vs published")
         elif fig.kind == "curves":
-            path = curves(result, fig, tables_dir / f"{stem}-{slug(fig.fields['curve'])}.png")
+            path = curves(result, fig, tables_dir / figure_file(stem, index, fig))
             title = fig.fields.get("title", fig.fields["curve"])
         else:  # image
             rr = result.row_result(fig.fields["row"])
@@ -128,9 +161,17 @@ def render_figures(result: TableResult, tables_dir: Path) -> list[tuple[str, Pat
             )
             path = None
             if src and Path(src).exists():
-                path = tables_dir / f"{stem}-{slug(rr.row.name)}-{Path(fig.fields['artifact']).name}"
+                path = tables_dir / figure_file(stem, index, fig, rr.row.name)
                 shutil.copyfile(src, path)
             title = fig.fields.get("title", f"{rr.row.name}: {fig.fields['artifact']}")
         if path is not None:
             made.append((title, path))
+    names = [p.name for _, p in made]
+    assert len(set(names)) == len(names), names  # figure_file's names are unique by construction
+    for old in tables_dir.glob(f"{glob.escape(stem)}-*"):
+        if old.suffix.lower() in IMAGE_SUFFIXES and old.name not in names:
+            old.unlink()
     return made
+
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".svg", ".gif")

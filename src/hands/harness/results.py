@@ -70,14 +70,25 @@ class RowResult:
 
 @dataclass
 class ClaimResult:
+    """One claim's verdict on the reproduction.
+
+    ``beyond_noise`` (comparative claims with at least 2 seeds on every row they compare, see
+    :func:`hands.harness.claims.noise`): True when every margin the verdict rests on exceeds the seeds' pooled
+    standard deviation, False when one does not (shown as "✓ (within noise)"), None when it cannot be said (one
+    seed, a ``within``/``range`` claim, or a claim that does not hold).
+    """
+
     claim: Claim
     statement: str
     holds: bool | None  # None: could not be evaluated (a row failed or is missing)
     detail: str
     holds_on_published: bool | None
+    beyond_noise: bool | None = None
 
     @property
     def mark(self) -> str:
+        if self.holds and self.beyond_noise is False:
+            return "✓ (within noise)"
         return {True: "✓", False: "✗", None: "?"}[self.holds]
 
 
@@ -90,6 +101,7 @@ class TableResult:
     claims: list[ClaimResult] = field(default_factory=list)
     provenance: dict[str, Any] = field(default_factory=dict)
     figures: list[tuple[str, str]] = field(default_factory=list)  # (title, file name beside the table)
+    notice: str = ""  # shown under the title, e.g. why this table was written beside the table of record
 
     def row_result(self, name: str) -> RowResult:
         return next(r for r in self.rows if r.row.name == name)
@@ -100,5 +112,11 @@ class TableResult:
 
     @property
     def score(self) -> str:
+        """``held/total`` (a claim that holds within the seeds' noise counts as held; see :attr:`within_noise`)."""
         held = sum(1 for c in self.claims if c.holds)
         return f"{held}/{len(self.claims)}"
+
+    @property
+    def within_noise(self) -> int:
+        """How many claims hold by a margin smaller than the seeds' spread."""
+        return sum(1 for c in self.claims if c.holds and c.beyond_noise is False)

@@ -34,8 +34,9 @@ from hands.harness.config import (
 from hands.harness.context import RowContext, quiet_training
 from hands.harness.project import Project, data_fingerprint, file_id, git_state, package_versions
 from hands.harness.results import RowResult, RunRecord, TableResult
-from hands.harness.spec import MAX_SEEDS, Row, Spec, available_specs, load_spec, spec_path
-from hands.harness.tables import write_table
+from hands.harness.spec import MAX_SEEDS, Row, Spec, available_specs, display_path, load_spec, spec_path
+from hands.harness.tables import Published, publish
+from hands.harness.tracking import redact, redact_uri
 
 
 @dataclass
@@ -267,7 +268,7 @@ def reproduce(project: Project, opts: Options, console=None) -> int:
                     "hands.paper": spec.paper.name,
                     "hands.spec_hash": spec.hash,
                     "hands.seeds": ",".join(map(str, plan.seeds)),
-                    "hands.command": opts.command,
+                    "hands.command": redact(opts.command, uri),
                     "hands.data": str(opts.data) if opts.data else "synthetic",
                     "hands.rows_regex": opts.rows or "",
                 },
@@ -292,11 +293,13 @@ def reproduce(project: Project, opts: Options, console=None) -> int:
                 tracker.terminate(parent, "KILLED")
                 raise
             result = TableResult(spec, opts.profile, plan.seeds, [results[r.name] for r in spec.rows])
-            _finish_table(result, tracker, parent, project, opts, uri, started, commit, dirty, hm_id, versions)
+            out = _finish_table(result, tracker, parent, project, opts, uri, started, commit, dirty, hm_id, versions)
             status = "with failed rows" if result.failed_rows else "ok"
             console.print(
-                f"table {spec.table}: {project.tables / f'table-{spec.table}.md'} · "
-                f"claims {result.score} hold · {status}"
+                f"table {spec.table} ({opts.profile}): {display_path(out.markdown)} · "
+                f"claims {result.score} hold · {status}" + (f"\n  note: {out.note}" if out.note else ""),
+                highlight=False,
+                soft_wrap=True,
             )
     if failed:
         console.print("[red]failed rows:[/]\n  " + "\n  ".join(failed))
@@ -520,10 +523,8 @@ def _record_from_run(run, tracker, seed: int) -> RunRecord:
 
 
 def _provenance(result, opts, uri, parent, started, ended, commit, dirty, hm_id, versions) -> dict[str, Any]:
-    from hands.harness.tracking import redact_uri
-
     return {
-        "command": opts.command,
+        "command": redact(opts.command, uri),
         "commit": f"{commit}{' (dirty)' if dirty else ''}",
         "profile": result.profile,
         "seeds": result.seeds,
@@ -548,21 +549,19 @@ def _provenance(result, opts, uri, parent, started, ended, commit, dirty, hm_id,
     }
 
 
-def _render(result: TableResult, project: Project, provenance: dict[str, Any]) -> list[Path]:
-    """Evaluate the claims, draw the figures and write the table files; return every file written."""
-    from hands.harness.plots import render_figures
-
+def _render(result: TableResult, project: Project, provenance: dict[str, Any]) -> Published:
+    """Evaluate the claims, draw the figures and write the table files where they belong (tables.publish)."""
     result.claims = claims_mod.evaluate(result)
     result.provenance = provenance
-    figures = render_figures(result, project.tables)
-    result.figures = [(title, path.name) for title, path in figures]
-    return [*write_table(result, project.tables), *(p for _, p in figures)]
+    return publish(result, project.tables, project.root)
 
 
-def _finish_table(result, tracker, parent, project, opts, uri, started, commit, dirty, hm_id, versions) -> None:
+def _finish_table(result, tracker, parent, project, opts, uri, started, commit, dirty, hm_id, versions) -> Published:
     prov = _provenance(result, opts, uri, parent, started, time.time(), commit, dirty, hm_id, versions)
-    for path in _render(result, project, prov):
+    out = _render(result, project, prov)
+    for path in out.paths:
         tracker.log_artifact(parent, path, "table")
+    tracker.set_note(parent, out.markdown.read_text(encoding="utf-8"))
     tracker.log_metrics(
         parent,
         {
@@ -579,6 +578,7 @@ def _finish_table(result, tracker, parent, project, opts, uri, started, commit, 
         },
     )
     tracker.terminate(parent, "FINISHED")
+    return out
 
 
 def _dry_run(plans: list[TablePlan], uri: str, project: Project, opts: Options, console) -> int:
@@ -617,7 +617,7 @@ def _dry_run(plans: list[TablePlan], uri: str, project: Project, opts: Options, 
             if row.published_only:
                 table.add_row(row.name, "-", "-", "published number only (not re-implemented)")
         console.print(table)
-    console.print(f"dry run: {n_compute} to compute, {n_reuse} to reuse · store {uri}")
+    console.print(f"dry run: {n_compute} to compute, {n_reuse} to reuse · store {redact_uri(uri)}")
     return 0
 
 
@@ -631,7 +631,7 @@ def render_from_store(project: Project, tables: Iterable[str], tracking_uri: str
     specs = load_specs(project, list(tables), all_tables=not tables)
     uri = project.tracking_uri(tracking_uri)
     if not _store_exists(uri):
-        raise HandsError(f"tracking URI {uri}: no MLflow store yet; run `hands reproduce` first")
+        raise HandsError(f"tracking URI {redact_uri(uri)}: no MLflow store yet; run `hands reproduce` first")
     tracker = Tracker(uri, project.artifact_root)
     missing = []
     for spec in specs:
@@ -667,10 +667,15 @@ def render_from_store(project: Project, tables: Iterable[str], tracking_uri: str
             tags.get("hands.hand_model_id", "?"),
             versions,
         )  # wall time of the original reproduction, not of this re-render
-        _render(result, project, prov)
+        out = _render(result, project, prov)
         console.print(
-            f"table {spec.table}: re-rendered {project.tables / f'table-{spec.table}.md'} from {parent.info.run_id}"
+            f"table {spec.table} ({result.profile}): re-rendered {display_path(out.markdown)} from {parent.info.run_id}"
+            + (f"\n  note: {out.note}" if out.note else ""),
+            highlight=False,
+            soft_wrap=True,
         )
     if missing:
-        raise HandsError(f"no reproduction of table(s) {', '.join(missing)} in {uri}; run `hands reproduce` first")
+        raise HandsError(
+            f"no reproduction of table(s) {', '.join(missing)} in {redact_uri(uri)}; run `hands reproduce` first"
+        )
     return 0

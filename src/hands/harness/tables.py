@@ -1,8 +1,16 @@
-"""Rendering a :class:`TableResult` as ``tables/table-<id>.md``, ``.csv`` and ``.json``.
+"""Rendering a :class:`TableResult` as ``tables/table-<id>.md``, ``.csv`` and ``.json``, and where they go.
 
 The Markdown puts every reproduced cell (mean ± sample std over seeds) next to the published one, marks each claim
-✓/✗ with the numbers behind it, embeds the figures and ends with the provenance. The CSV holds the numbers only
-(no run ids or times), so two reproductions with the same seeds and profile give identical CSV files.
+✓ / ✓ (within noise) / ✗ with the numbers behind it, embeds the figures and ends with the provenance. The CSV holds
+the numbers only (no run ids or times), so two reproductions with the same seeds and profile give identical CSV
+files.
+
+**Where tables go** (:func:`publish`). ``tables/`` holds the ``full`` profile only (the committed tables); every
+other profile writes under ``tables/<profile>/`` (git-ignored). A table is never replaced by one of a lower profile
+(:data:`hands.harness.spec.PROFILES` order), and a reproduction with failed (or never run) rows never replaces a
+complete table of the same profile: it is written beside it as ``table-<id>.failed.md`` (``.partial.md``), and the
+caller says so. Provenance shown in a table is public: credentials in URIs are redacted and paths inside the project
+are relative to it (:func:`public_provenance`).
 """
 
 from __future__ import annotations
@@ -10,11 +18,16 @@ from __future__ import annotations
 import csv
 import io
 import json
+import os
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from hands.harness.results import RowResult, TableResult
-from hands.harness.spec import Column
+from hands.harness.spec import PROFILES, Column
+
+#: The profile whose tables live directly in ``tables/`` (and are committed).
+PUBLISHED_PROFILE = "full"
 
 ARROW = {"lower": "↓", "higher": "↑"}
 
@@ -51,6 +64,8 @@ def render_markdown(result: TableResult) -> str:
     prov = result.provenance
     seeds = ", ".join(map(str, result.seeds))
     lines = [f"# Table {spec.table} — {spec.title}", ""]
+    if result.notice:
+        lines += [f"> **{result.notice.strip()}**", ""]
     if spec.description:
         lines += [spec.description.strip(), ""]
     lines += [
@@ -80,7 +95,14 @@ def render_markdown(result: TableResult) -> str:
         lines += [f"- **{_md_escape(rr.row.name)}**: {rr.row.note.strip()}" for rr in notes]
 
     if result.claims:
-        lines += ["", f"## Claims — {result.score} hold on the reproduction", ""]
+        noisy = f" ({result.within_noise} of them within the seeds' noise)" if result.within_noise else ""
+        lines += ["", f"## Claims — {result.score} hold on the reproduction{noisy}", ""]
+        if len(result.seeds) > 1:
+            lines += [
+                "With several seeds a comparison that holds is ✓ when every margin it rests on exceeds the pooled "
+                "sample std of the two rows over seeds, √((s_a² + s_b²)/2), and ✓ (within noise) when it does not.",
+                "",
+            ]
         lines.append("| | Claim | Reproduced | Holds on published |")
         lines.append("|---|---|---|---|")
         for c in result.claims:
@@ -206,6 +228,7 @@ def to_json(result: TableResult) -> dict[str, Any]:
                 "kind": c.claim.kind,
                 "statement": c.statement,
                 "holds": c.holds,
+                "beyond_noise": c.beyond_noise,
                 "detail": c.detail,
                 "holds_on_published": c.holds_on_published,
                 "fields": c.claim.fields,
@@ -213,15 +236,19 @@ def to_json(result: TableResult) -> dict[str, Any]:
             for c in result.claims
         ],
         "score": result.score,
+        "within_noise": result.within_noise,
         "figures": [f for _, f in result.figures],
         "provenance": result.provenance,
     }
 
 
-def write_table(result: TableResult, tables_dir: Path) -> list[Path]:
-    """Write ``table-<id>.md/.csv/.json`` into ``tables_dir``; return the paths."""
+def write_table(result: TableResult, tables_dir: Path, stem: str | None = None) -> list[Path]:
+    """Write ``<stem>.md/.csv/.json`` (default stem ``table-<id>``) into ``tables_dir``; return the paths.
+
+    Low level: it writes where it is told. :func:`publish` decides the folder and the stem.
+    """
     tables_dir.mkdir(parents=True, exist_ok=True)
-    stem = f"table-{result.spec.table}"
+    stem = stem or f"table-{result.spec.table}"
     paths = [tables_dir / f"{stem}.md", tables_dir / f"{stem}.csv", tables_dir / f"{stem}.json"]
     paths[0].write_text(render_markdown(result), encoding="utf-8")
     paths[1].write_text(render_csv(result), encoding="utf-8")
@@ -229,10 +256,157 @@ def write_table(result: TableResult, tables_dir: Path) -> list[Path]:
     return paths
 
 
+def table_dir(tables_root: Path, profile: str) -> Path:
+    """``tables/`` for the ``full`` profile, ``tables/<profile>/`` for every other one."""
+    return tables_root if profile == PUBLISHED_PROFILE else tables_root / profile
+
+
+def _rank(profile: Any) -> int:
+    return PROFILES.index(profile) if profile in PROFILES else -1
+
+
+def _complete(rows: list[dict[str, Any]] | list[RowResult]) -> bool:
+    statuses = [r["status"] if isinstance(r, dict) else r.status for r in rows]
+    return all(s in ("ok", "published only") for s in statuses)
+
+
+@dataclass
+class Published:
+    """What :func:`publish` wrote: the Markdown, every file (table files and figures), and why it went beside."""
+
+    markdown: Path
+    paths: list[Path] = field(default_factory=list)
+    note: str = ""  # empty when the table took its normal place
+
+
+def destination(result: TableResult, tables_root: Path) -> tuple[Path, str, str]:
+    """(folder, file stem, note) for a table: its normal place, or beside a better table (the note says why)."""
+    folder = table_dir(tables_root, result.profile)
+    stem = f"table-{result.spec.table}"
+    existing = read_summary(folder, result.spec.table)
+    if not existing:
+        return folder, stem, ""
+    old_profile = existing.get("profile")
+    if _rank(old_profile) > _rank(result.profile):
+        return folder, f"{stem}.{result.profile}", f"{stem}.md of the higher profile {old_profile} is kept"
+    if old_profile == result.profile and not _complete(result.rows) and _complete(existing.get("rows", [])):
+        kind = "failed" if result.failed_rows else "partial"
+        why = "failed rows" if result.failed_rows else "rows that were never run"
+        return folder, f"{stem}.{kind}", f"this reproduction has {why}; the complete {stem}.md is kept"
+    return folder, stem, ""
+
+
+def publish(result: TableResult, tables_root: Path, project_root: Path | None = None) -> Published:
+    """Draw the figures and write the table where it belongs (module docstring); return what was written.
+
+    ``result.claims`` must be evaluated and ``result.provenance`` set; the provenance is made public here
+    (:func:`public_provenance`, paths relative to ``project_root``, default the folder above ``tables_root``).
+    """
+    from hands.harness.plots import render_figures
+
+    result.provenance = public_provenance(result.provenance, project_root or tables_root.parent)
+    folder, stem, note = destination(result, tables_root)
+    if note:
+        result.notice = f"Not the table of record: {note}."
+    figures = render_figures(result, folder, stem)
+    result.figures = [(title, path.name) for title, path in figures]
+    paths = write_table(result, folder, stem)
+    if not note:  # a complete table supersedes the attempts written beside an earlier one
+        for kind in ("failed", "partial"):
+            for old in folder.glob(f"table-{glob_escape(result.spec.table)}.{kind}[-.]*"):
+                old.unlink()
+    return Published(markdown=paths[0], paths=[*paths, *(p for _, p in figures)], note=note)
+
+
+def glob_escape(text: str) -> str:
+    import glob
+
+    return glob.escape(text)
+
+
+def _public_path(value: str, root: Path) -> str:
+    """``value`` (a path) relative to the project when inside it, with the home folder as ``~`` otherwise."""
+    try:
+        path = Path(value)
+        if path.is_absolute():
+            resolved = path.resolve()
+            root = root.resolve()
+            if resolved == root or root in resolved.parents:
+                return resolved.relative_to(root).as_posix() or "."
+            home = Path.home().resolve()
+            if home != Path("/") and (resolved == home or home in resolved.parents):
+                return "~/" + resolved.relative_to(home).as_posix()
+    except (OSError, ValueError):
+        pass
+    return value
+
+
+def public_uri(uri: str, root: Path) -> str:
+    """A tracking URI as a table may show it: no credentials, a store inside the project relative to it."""
+    from hands.harness.tracking import redact_uri
+
+    uri = redact_uri(uri)
+    for scheme in ("sqlite:///", "file://"):
+        if uri.startswith(scheme):
+            return scheme + _public_path(uri.removeprefix(scheme), root)
+    return uri
+
+
+def public_text(text: str, root: Path) -> str:
+    """A command line as a table may show it: credentials redacted, the project folder as ``.``."""
+    from hands.harness.tracking import redact
+
+    text = redact(text)
+    for folder in {str(root), str(root.resolve())}:
+        text = text.replace(folder + os.sep, "").replace(folder, ".")
+    home = str(Path.home())
+    if home not in ("", "/"):
+        text = text.replace(home + os.sep, "~/")
+    return text
+
+
+def public_provenance(prov: dict[str, Any], root: Path) -> dict[str, Any]:
+    """Provenance without credentials or absolute paths of the project (what tables and their JSON show)."""
+    out = dict(prov)
+    if "tracking_uri" in out:
+        out["tracking_uri"] = public_uri(str(out["tracking_uri"]), root)
+    if "command" in out:
+        out["command"] = public_text(str(out["command"]), root)
+    if isinstance(out.get("data"), str) and out["data"].startswith(("/", "~")):
+        out["data"] = _public_path(out["data"], root)
+    return out
+
+
 def read_summary(tables_dir: Path, table: str) -> dict[str, Any] | None:
-    """The last reproduction's JSON summary for ``hands list`` (None if absent or unreadable)."""
+    """The JSON summary of ``table-<id>`` in ``tables_dir`` (None if absent or unreadable)."""
     path = tables_dir / f"table-{table}.json"
     try:
-        return json.loads(path.read_text(encoding="utf-8"))
+        data = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, ValueError):
         return None
+    return data if isinstance(data, dict) else None
+
+
+def summaries(tables_root: Path, table: str) -> list[dict[str, Any]]:
+    """Every profile's last table of ``table`` (``tables/`` and ``tables/<profile>/``), highest profile first."""
+    found = []
+    folders = [tables_root] + sorted(p for p in tables_root.glob("*") if p.is_dir()) if tables_root.is_dir() else []
+    for folder in folders:
+        summary = read_summary(folder, table)
+        if summary is not None:
+            found.append(summary)
+    return sorted(found, key=lambda s: -_rank(s.get("profile")))
+
+
+def describe(summary: dict[str, Any]) -> str:
+    """One line for ``hands list``: profile, seeds, date, claim score, failed rows."""
+    prov = summary.get("provenance", {})
+    seeds = summary.get("seeds") or []
+    text = f"{summary.get('profile')} · {len(seeds)} seed{'s' if len(seeds) != 1 else ''} · "
+    text += f"{prov.get('started', '?')} · claims {summary.get('score')} hold"
+    if summary.get("within_noise"):
+        text += f" ({summary['within_noise']} within noise)"
+    failed = [r["name"] for r in summary.get("rows", []) if r.get("status") == "failed"]
+    if failed:
+        text += f" · {len(failed)} failed row(s)"
+    return text

@@ -15,6 +15,7 @@ from __future__ import annotations
 import logging
 import math
 import os
+import re
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
@@ -22,6 +23,11 @@ from typing import Any
 from hands.errors import HandsError
 
 _PARAM_LIMIT = 6000
+NOTE_LIMIT = 8000  # mlflow.utils.validation.MAX_TAG_VAL_LENGTH
+#: Tags of every experiment the harness creates. ``mlflow.experimentKind`` is the key MLflow 3's UI reads and writes
+#: (its experiment-kind selector; "custom_model_development" is shown as "Machine learning"): without it the UI
+#: infers a kind and may open a GenAI experiment on its "first trace" page instead of the runs.
+EXPERIMENT_TAGS = {"mlflow.experimentKind": "custom_model_development"}
 
 
 def _quiet() -> None:
@@ -35,6 +41,8 @@ class Tracker:
     def __init__(self, uri: str, artifact_root: Path | None = None):
         _quiet()
         os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
+        # MLflow prints "View run at <tracking URI>/..." for every run it ends on a server, credentials included
+        os.environ.setdefault("MLFLOW_SUPPRESS_PRINTING_URL_TO_STDOUT", "true")
         import mlflow
         from mlflow import MlflowClient
 
@@ -49,7 +57,8 @@ class Tracker:
             self.client = MlflowClient(tracking_uri=uri)
             self.client.search_experiments(max_results=1)
         except Exception as exc:  # an unreachable server, a corrupt db, a bad URI
-            raise HandsError(f"tracking URI {uri}: cannot open the MLflow store ({_first_line(exc)})") from None
+            reason = redact(_first_line(exc), uri)
+            raise HandsError(f"tracking URI {redact_uri(uri)}: cannot open the MLflow store ({reason})") from None
         self._experiments: dict[str, str] = {}
 
     def experiment_id(self, name: str) -> str:
@@ -60,9 +69,12 @@ class Tracker:
                 if self.artifact_root is not None:
                     self.artifact_root.mkdir(parents=True, exist_ok=True)
                     location = (self.artifact_root.resolve() / name.replace("/", "-")).as_uri()
-                exp_id = self.client.create_experiment(name, artifact_location=location)
+                exp_id = self.client.create_experiment(name, artifact_location=location, tags=EXPERIMENT_TAGS)
             else:
                 exp_id = exp.experiment_id
+                for key, value in EXPERIMENT_TAGS.items():  # stores made before the tag existed
+                    if exp.tags.get(key) != value:
+                        self.client.set_experiment_tag(exp_id, key, value)
             self._experiments[name] = exp_id
         return self._experiments[name]
 
@@ -96,6 +108,16 @@ class Tracker:
         items = [RunTag(k, str(v)[:5000]) for k, v in tags.items()]
         if items:
             self.client.log_batch(run_id, tags=items)
+
+    def set_note(self, run_id: str, markdown: str) -> None:
+        """The run's description in the MLflow UI (``mlflow.note.content``), cut to MLflow's tag size limit."""
+        if len(markdown) > NOTE_LIMIT:
+            cut = markdown[: NOTE_LIMIT - 200]
+            markdown = (
+                cut[: cut.rfind("\n") + 1]
+                + "\n*(cut to MLflow's size limit: the full table is in the `table/` artifacts)*\n"
+            )
+        self.client.set_tag(run_id, "mlflow.note.content", markdown)
 
     def log_artifact(self, run_id: str, path: Path, artifact_path: str | None = None) -> None:
         self.client.log_artifact(run_id, str(path), artifact_path)
@@ -190,11 +212,30 @@ def _first_line(exc: BaseException) -> str:
     return (text[0] if text else exc.__class__.__name__)[:300]
 
 
-def redact_uri(uri: str) -> str:
-    """Drop credentials from a tracking URI before it is written into a table."""
-    import re
+_USERINFO = re.compile(r"(?<=://)[^/?#@\s]+@")
+_SECRET_PARAM = re.compile(
+    r"(?i)([?&;](?:[\w.-]*(?:token|secret|passw|pwd|key|auth|credential|signature|session)[\w.-]*|sig)=)[^&#\s'\"]*"
+)
 
-    return re.sub(r"//[^/@]*@", "//", uri)
+
+def redact_uri(uri: str) -> str:
+    """A URI without credentials: ``http://user:secret@host/?token=x`` -> ``http://***@host/?token=***``."""
+    return redact(uri)
+
+
+def redact(text: str, uri: str | None = None) -> str:
+    """``text`` (a command line, an error message) with the credentials of every URI in it replaced by ``***``:
+    user info (``user:password@``) and query parameters whose name looks secret (``token``, ``key``, ``sig`` ...).
+    If ``uri`` is given, its user info is also removed wherever it appears verbatim (e.g. split by a library)."""
+    match = _USERINFO.search(uri or "")
+    if match:
+        info = match.group(0)[:-1]  # "user:password"
+        password = info.partition(":")[2]
+        text = text.replace(info, "***")
+        if len(password) >= 4:  # a short one would match ordinary words
+            text = text.replace(password, "***")
+    text = _USERINFO.sub("***@", text)
+    return _SECRET_PARAM.sub(r"\1***", text)
 
 
 def iter_tags(run, prefix: str = "hands.") -> Iterable[tuple[str, str]]:
