@@ -229,3 +229,45 @@ def test_plain_progress_lines_when_not_a_terminal(toy_project, capsys):
     assert "[3/3] table T.1 · Slow lr · seed 0: computed" in capsys.readouterr().err
     assert reproduce(toy_project) == 0
     assert "[1/3] table T.1 · Full · seed 0: reused" in capsys.readouterr().err
+
+
+def test_tiny_run_leaves_committed_tables_alone_and_shows_no_project_path(toy_project, capsys):
+    """tables/ holds the full profile: a tiny reproduction used to overwrite it (and wrote the absolute store path)."""
+    committed = toy_project / "tables" / "table-T.1.md"
+    committed.parent.mkdir()
+    committed.write_text("# the full table\n")
+    assert reproduce(toy_project) == 0
+    assert committed.read_text() == "# the full table\n"
+    out = toy_project / "tables" / "tiny" / "table-T.1.md"
+    assert "table T.1 (tiny): " in capsys.readouterr().err
+    for path in (out, out.with_suffix(".json")):
+        assert str(toy_project) not in path.read_text(), path
+    assert "- tracking uri: `sqlite:///.hands/mlflow.db`" in out.read_text()
+    assert main(["list", "--root", str(toy_project)]) == 0
+    line = next(x for x in capsys.readouterr().out.splitlines() if x.startswith("T.1"))
+    assert " tiny · 1 seed · " in line
+
+
+def test_parent_run_description_is_the_table_and_experiment_opens_on_runs(toy_project):
+    assert reproduce(toy_project) == 0
+    client = MlflowClient(Project(toy_project).default_tracking_uri)
+    exp = client.get_experiment_by_name("hands/toy")
+    assert exp.tags["mlflow.experimentKind"] == "custom_model_development"
+    parent = runs(toy_project, **{"hands.kind": "table"})[0]
+    note = parent.data.tags["mlflow.note.content"]
+    assert note == (toy_project / "tables" / "tiny" / "table-T.1.md").read_text()
+    assert note.startswith("# Table T.1") and "## Claims" in note
+    # an experiment created before the tag existed gets it on the next reproduction
+    client.delete_experiment_tag(exp.experiment_id, "mlflow.experimentKind")
+    assert reproduce(toy_project) == 0
+    assert client.get_experiment(exp.experiment_id).tags["mlflow.experimentKind"] == "custom_model_development"
+
+
+def test_long_table_note_is_cut_to_mlflow_limit(tmp_path):
+    from hands.harness.tracking import NOTE_LIMIT, Tracker
+
+    tracker = Tracker(f"sqlite:///{tmp_path / 'db.sqlite'}", tmp_path / "art")
+    run_id = tracker.create_run("hands/x", "r", {})
+    tracker.set_note(run_id, "# Table\n" + "| a | b |\n" * 2000)
+    note = tracker.run(run_id).data.tags["mlflow.note.content"]
+    assert len(note) <= NOTE_LIMIT and note.startswith("# Table\n| a | b |") and "size limit" in note
