@@ -138,13 +138,16 @@ def test_determinism_identical_csv(tmp_path, toy_project):
     assert "0." in a
 
 
-def test_tables_rerender_from_store(toy_project):
+def test_tables_rerender_from_store(toy_project, capsys):
     assert reproduce(toy_project) == 0
     csv = (toy_project / "tables" / "tiny" / "table-T.1.csv").read_text()
     md = (toy_project / "tables" / "tiny" / "table-T.1.md").read_text()
     for f in (toy_project / "tables" / "tiny").iterdir():
         f.unlink()
     assert main(["tables", "T.1", "--root", str(toy_project)]) == 0
+    assert "table T.1 (tiny): re-rendered tables/tiny/table-T.1.md from " in capsys.readouterr().err.replace(
+        str(toy_project) + "/", ""
+    )
     assert (toy_project / "tables" / "tiny" / "table-T.1.csv").read_text() == csv
     again = (toy_project / "tables" / "tiny" / "table-T.1.md").read_text()
     assert again.split("## Provenance")[0] == md.split("## Provenance")[0]

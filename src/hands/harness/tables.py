@@ -16,6 +16,7 @@ are relative to it (:func:`public_provenance`).
 from __future__ import annotations
 
 import csv
+import glob
 import io
 import json
 import os
@@ -313,15 +314,9 @@ def publish(result: TableResult, tables_root: Path, project_root: Path | None = 
     paths = write_table(result, folder, stem)
     if not note:  # a complete table supersedes the attempts written beside an earlier one
         for kind in ("failed", "partial"):
-            for old in folder.glob(f"table-{glob_escape(result.spec.table)}.{kind}[-.]*"):
+            for old in folder.glob(f"table-{glob.escape(result.spec.table)}.{kind}[-.]*"):
                 old.unlink()
     return Published(markdown=paths[0], paths=[*paths, *(p for _, p in figures)], note=note)
-
-
-def glob_escape(text: str) -> str:
-    import glob
-
-    return glob.escape(text)
 
 
 def _public_path(value: str, root: Path) -> str:
