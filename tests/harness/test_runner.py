@@ -24,10 +24,10 @@ def reproduce(project_dir, *args):
 
 def test_end_to_end_parent_children_params_tags_artifacts(toy_project):
     assert reproduce(toy_project) == 0
-    md = (toy_project / "tables" / "table-T.1.md").read_text()
-    assert "| Full |" in md and "## Claims" in md and "![loss](table-T.1-loss.png)" in md
-    assert (toy_project / "tables" / "table-T.1-bars.png").stat().st_size > 1000
-    summary = json.loads((toy_project / "tables" / "table-T.1.json").read_text())
+    md = (toy_project / "tables" / "tiny" / "table-T.1.md").read_text()
+    assert "| Full |" in md and "## Claims" in md and "![loss](table-T.1-fig2-loss.png)" in md
+    assert (toy_project / "tables" / "tiny" / "table-T.1-fig1-bars.png").stat().st_size > 1000
+    summary = json.loads((toy_project / "tables" / "tiny" / "table-T.1.json").read_text())
     assert summary["profile"] == "tiny" and len(summary["claims"]) == 5
 
     parents = runs(toy_project, **{"hands.kind": "table"})
@@ -50,7 +50,7 @@ def test_end_to_end_parent_children_params_tags_artifacts(toy_project):
         "table/table-T.1.md",
         "table/table-T.1.csv",
         "table/table-T.1.json",
-        "table/table-T.1-bars.png",
+        "table/table-T.1-fig1-bars.png",
     } <= artifacts
 
     children = runs(toy_project, **{"hands.kind": "row"})
@@ -70,12 +70,12 @@ def test_end_to_end_parent_children_params_tags_artifacts(toy_project):
 
 def test_resume_reuses_and_force_recomputes(toy_project):
     assert reproduce(toy_project) == 0
-    first = (toy_project / "tables" / "table-T.1.csv").read_text()
+    first = (toy_project / "tables" / "tiny" / "table-T.1.csv").read_text()
     assert reproduce(toy_project) == 0
     assert len(runs(toy_project, **{"hands.origin": "computed"})) == 3
     reused = runs(toy_project, **{"hands.origin": "reused"})
     assert len(reused) == 3 and all(r.data.tags["hands.reused_from"] for r in reused)
-    assert (toy_project / "tables" / "table-T.1.csv").read_text() == first
+    assert (toy_project / "tables" / "tiny" / "table-T.1.csv").read_text() == first
     assert reproduce(toy_project, "--force", "--rows", "^Small$") == 0
     assert len(runs(toy_project, **{"hands.origin": "computed"})) == 4
     assert len(runs(toy_project, **{"hands.kind": "table"})) == 3
@@ -84,7 +84,7 @@ def test_resume_reuses_and_force_recomputes(toy_project):
 def test_rows_filter_and_set_change_the_config_hash(toy_project):
     assert reproduce(toy_project, "--rows", "Full") == 0
     assert [r.data.tags["hands.row"] for r in runs(toy_project, **{"hands.origin": "computed"})] == ["Full"]
-    md = (toy_project / "tables" / "table-T.1.md").read_text()
+    md = (toy_project / "tables" / "tiny" / "table-T.1.md").read_text()
     assert "| Small | n/a |" in md  # not selected and never run: shown, not invented
     assert reproduce(toy_project, "--rows", "Full", "--set", "train.lr=0.02") == 0
     computed = runs(toy_project, **{"hands.origin": "computed"})
@@ -105,7 +105,7 @@ def test_failure_isolation(toy_project, capsys):
     failed = runs(toy_project, **{"hands.row": "Slow lr"})[0]
     assert failed.info.status == "FAILED"
     assert failed.data.tags["hands.error"].startswith("FloatingPointError")
-    md = (toy_project / "tables" / "table-T.1.md").read_text()
+    md = (toy_project / "tables" / "tiny" / "table-T.1.md").read_text()
     assert "| Slow lr | failed |" in md and "## Failed rows" in md
     assert "| ? |" in md  # the claims that need the failed row cannot be checked
     assert "| ✓ | Full has the lowest MSE" not in md  # best-of needs every row
@@ -132,23 +132,26 @@ def test_determinism_identical_csv(tmp_path, toy_project):
     shutil.copytree(toy_project / "experiments", other / "experiments")
     assert reproduce(toy_project) == 0
     assert reproduce(other) == 0
-    a = (toy_project / "tables" / "table-T.1.csv").read_text()
-    b = (other / "tables" / "table-T.1.csv").read_text()
+    a = (toy_project / "tables" / "tiny" / "table-T.1.csv").read_text()
+    b = (other / "tables" / "tiny" / "table-T.1.csv").read_text()
     assert a == b
     assert "0." in a
 
 
-def test_tables_rerender_from_store(toy_project):
+def test_tables_rerender_from_store(toy_project, capsys):
     assert reproduce(toy_project) == 0
-    csv = (toy_project / "tables" / "table-T.1.csv").read_text()
-    md = (toy_project / "tables" / "table-T.1.md").read_text()
-    for f in (toy_project / "tables").iterdir():
+    csv = (toy_project / "tables" / "tiny" / "table-T.1.csv").read_text()
+    md = (toy_project / "tables" / "tiny" / "table-T.1.md").read_text()
+    for f in (toy_project / "tables" / "tiny").iterdir():
         f.unlink()
     assert main(["tables", "T.1", "--root", str(toy_project)]) == 0
-    assert (toy_project / "tables" / "table-T.1.csv").read_text() == csv
-    again = (toy_project / "tables" / "table-T.1.md").read_text()
+    assert "table T.1 (tiny): re-rendered tables/tiny/table-T.1.md from " in capsys.readouterr().err.replace(
+        str(toy_project) + "/", ""
+    )
+    assert (toy_project / "tables" / "tiny" / "table-T.1.csv").read_text() == csv
+    again = (toy_project / "tables" / "tiny" / "table-T.1.md").read_text()
     assert again.split("## Provenance")[0] == md.split("## Provenance")[0]
-    assert (toy_project / "tables" / "table-T.1-loss.png").exists()
+    assert (toy_project / "tables" / "tiny" / "table-T.1-fig2-loss.png").exists()
 
 
 def test_dry_run_runs_nothing(toy_project, capsys):
@@ -164,12 +167,12 @@ def test_dry_run_runs_nothing(toy_project, capsys):
 
 def test_seeds_option_aggregates_mean_and_std(toy_project):
     assert reproduce(toy_project, "--seeds", "2", "--rows", "Full") == 0
-    data = json.loads((toy_project / "tables" / "table-T.1.json").read_text())
+    data = json.loads((toy_project / "tables" / "tiny" / "table-T.1.json").read_text())
     full = next(r for r in data["rows"] if r["name"] == "Full")["cells"]["MSE"]
     assert len(full["values"]) == 2 and full["values"][0] != full["values"][1]
     assert full["mean"] == pytest.approx(sum(full["values"]) / 2)
     assert full["std"] > 0
-    assert " ± " in (toy_project / "tables" / "table-T.1.md").read_text()
+    assert " ± " in (toy_project / "tables" / "tiny" / "table-T.1.md").read_text()
 
 
 @pytest.mark.parametrize(
@@ -182,7 +185,10 @@ def test_seeds_option_aggregates_mean_and_std(toy_project):
         (["--rows", "Nothing"], "--rows 'Nothing' matches no row of table T.1"),
         (["--data", "/no/such/dir"], "/no/such/dir: no such data folder"),
         (["--hand-model", "/no/such/MANO_RIGHT.pkl"], "/no/such/MANO_RIGHT.pkl: no such hand model file"),
-        (["--seeds", "0"], "--seeds 0: must be at least 1"),
+        (["--seeds", "0"], "--seeds 0: must be between 1 and 100"),
+        (["--seeds", "1000000000000"], "--seeds 1000000000000: must be between 1 and 100"),
+        (["--set", "train.lr=-1"], "--set train.lr: must be > 0, got -1 (table T.1)"),
+        (["--set", "train.epochs=0", "--dry-run"], "--set train.epochs: must be >= 1, got 0 (table T.1)"),
     ],
 )
 def test_bad_options_exit_2_one_line(toy_project, capsys, args, message):
@@ -226,3 +232,45 @@ def test_plain_progress_lines_when_not_a_terminal(toy_project, capsys):
     assert "[3/3] table T.1 · Slow lr · seed 0: computed" in capsys.readouterr().err
     assert reproduce(toy_project) == 0
     assert "[1/3] table T.1 · Full · seed 0: reused" in capsys.readouterr().err
+
+
+def test_tiny_run_leaves_committed_tables_alone_and_shows_no_project_path(toy_project, capsys):
+    """tables/ holds the full profile: a tiny reproduction used to overwrite it (and wrote the absolute store path)."""
+    committed = toy_project / "tables" / "table-T.1.md"
+    committed.parent.mkdir()
+    committed.write_text("# the full table\n")
+    assert reproduce(toy_project) == 0
+    assert committed.read_text() == "# the full table\n"
+    out = toy_project / "tables" / "tiny" / "table-T.1.md"
+    assert "table T.1 (tiny): " in capsys.readouterr().err
+    for path in (out, out.with_suffix(".json")):
+        assert str(toy_project) not in path.read_text(), path
+    assert "- tracking uri: `sqlite:///.hands/mlflow.db`" in out.read_text()
+    assert main(["list", "--root", str(toy_project)]) == 0
+    line = next(x for x in capsys.readouterr().out.splitlines() if x.startswith("T.1"))
+    assert " tiny · 1 seed · " in line
+
+
+def test_parent_run_description_is_the_table_and_experiment_opens_on_runs(toy_project):
+    assert reproduce(toy_project) == 0
+    client = MlflowClient(Project(toy_project).default_tracking_uri)
+    exp = client.get_experiment_by_name("hands/toy")
+    assert exp.tags["mlflow.experimentKind"] == "custom_model_development"
+    parent = runs(toy_project, **{"hands.kind": "table"})[0]
+    note = parent.data.tags["mlflow.note.content"]
+    assert note == (toy_project / "tables" / "tiny" / "table-T.1.md").read_text()
+    assert note.startswith("# Table T.1") and "## Claims" in note
+    # an experiment created before the tag existed gets it on the next reproduction
+    client.delete_experiment_tag(exp.experiment_id, "mlflow.experimentKind")
+    assert reproduce(toy_project) == 0
+    assert client.get_experiment(exp.experiment_id).tags["mlflow.experimentKind"] == "custom_model_development"
+
+
+def test_long_table_note_is_cut_to_mlflow_limit(tmp_path):
+    from hands.harness.tracking import NOTE_LIMIT, Tracker
+
+    tracker = Tracker(f"sqlite:///{tmp_path / 'db.sqlite'}", tmp_path / "art")
+    run_id = tracker.create_run("hands/x", "r", {})
+    tracker.set_note(run_id, "# Table\n" + "| a | b |\n" * 2000)
+    note = tracker.run(run_id).data.tags["mlflow.note.content"]
+    assert len(note) <= NOTE_LIMIT and note.startswith("# Table\n| a | b |") and "size limit" in note
