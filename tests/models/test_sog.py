@@ -239,11 +239,12 @@ def test_sog_rigid_attachment_and_bone_scaling(skel, sog):
             continue
         d_rest = torch.cdist(mu0[sel][None], mu0[sel][None])
         assert torch.allclose(torch.cdist(mu[:, sel], mu[:, sel]), d_rest.expand(3, -1, -1), atol=1e-12)
-    # doubling every bone length at the rest pose (wrist at the origin) doubles all offsets and sigmas
+    # doubling every bone length at the rest pose (wrist at the origin) doubles all offsets; sigma_h stays fixed
+    # (eq. 4.2: a longer hand must not also become a fatter one)
     theta0 = torch.zeros(1, 26, dtype=D)
     mu2, sigma2 = sog.pose_sog(theta0, 2 * skel.rest_lengths[None])
     assert torch.allclose(mu2[0], 2 * (mu0 - skel.rest_keypoints[0]), atol=1e-12)
-    assert torch.allclose(sigma2[0], 2 * sog.sigma_rest)
+    assert torch.equal(sigma2[0], sog.sigma_rest)
 
 
 def test_pose_sog_gradcheck(skel, sog):

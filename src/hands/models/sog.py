@@ -16,7 +16,9 @@ it. :func:`sog_from_hand_model` fits them to a MANO-format mesh at its rest pose
 
 Posing (:meth:`SoGHand.pose_sog`): with ``s_k = b_k / b_k^rest`` the bone-length ratio of the carrying
 bone ``k`` and ``o_k`` its posed start keypoint, ``mu = o_k + s_k G_k (c^rest - o_k^rest)`` and
-``sigma = s_k sigma^rest``, i.e. each bone's Gaussians scale uniformly with its length.
+``sigma = sigma^rest``: the centres move with the bone's length, the standard deviations stay fixed (eq. 4.2
+gives each Gaussian a fixed ``sigma_h``; scaling sigma with the bone length made a longer hand cover more of the
+image and let E_dissim reward inflated hands).
 
 Example::
 
@@ -230,11 +232,11 @@ class SoGHand(torch.nn.Module):
         rot = skel.bone_rotations[:, idx]  # (B, G, 3, 3)
         s = scale[:, idx]  # (B, G)
         mu = skel.bone_origins[:, idx] + s[..., None] * (rot @ self.offsets.to(dtype)[..., None])[..., 0]
-        sigma = s * self.sigma_rest.to(dtype)
+        sigma = self.sigma_rest.to(dtype=dtype, device=mu.device).expand(b, -1)  # fixed sigma_h (eq. 4.2)
         return mu, sigma
 
     def pose_sog(self, theta: Tensor, bone_lengths: Tensor | None = None) -> tuple[Tensor, Tensor]:
-        """Posed Gaussians ``mu_h(theta, b)``, ``sigma_h(b)`` (eq. 4.2).
+        """Posed Gaussians ``mu_h(theta, b)`` and their fixed ``sigma_h`` (eq. 4.2).
 
         Args:
             theta: ``(B, 26)`` skeleton pose (see :mod:`hands.models.skeleton`).

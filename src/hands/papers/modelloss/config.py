@@ -40,8 +40,9 @@ MODEL = {
 
 # --- loss: weights of Eq. 4.3 (appendix A.1) -----------------------------------------------------------------------
 LOSS = {
-    "dissim": 0.6,  # lambda_dissim; 0 disables E_dissim (Eq. 4.4-4.6; applied per model Gaussian, see module.py)
-    "collision": 0.6,  # lambda_collision (Eq. 4.7; normalised overlap beyond 1-sigma contact, see losses.py)
+    "dissim": 0.6,  # lambda_dissim; 0 disables E_dissim (Eq. 4.4-4.6, each image Gaussian capped, see losses.py)
+    "collision": 0.6,  # lambda_collision (Eq. 4.7; normalised overlap beyond contact, see losses.py)
+    "collision_radius": 0.75,  # contact radius of E_collision in sigmas (1.0 = Eq. 4.7's 1-sigma spheres)
     "bone": 1e-4,  # lambda_bone (Eq. 4.8)
     "lim": 0.5,  # lambda_lim (Eq. 4.9)
     "joint": 8e-6,  # lambda_joint (Eq. 4.10-4.11, distances in mm)

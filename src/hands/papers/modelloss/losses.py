@@ -6,12 +6,15 @@ shape ``(B,)``; the module averages over the batch.
 
 Units (chosen so that the A.1 weights give terms of similar magnitude, as the appendix says they were tuned):
 
-* ``E_dissim`` is dimensionless (``-S_sim``, Eq. 4.6 is a ratio of overlaps in px^2); about ``-2`` for the
-  builtin SoG (69 Gaussians) on a fitting pose, 0 for one that misses the image. It can exceed 1 in magnitude (the
-  numerator sums over all model Gaussians). :class:`~hands.papers.modelloss.module.ModelLossModule` divides it by
-  the number of model Gaussians before weighting (see there).
+* ``E_dissim`` is dimensionless (``-S_sim``, Eq. 4.6 is a ratio of overlaps in px^2), in ``[-1, 0]``: each
+  image Gaussian's explained overlap ``sum_p Delta(i, p) S_ip`` is capped at its self-overlap ``S_ii`` (as in the
+  SoG trackers this chapter builds on, Stoll et al. 2011 and Sridhar et al. 2015), so an image region can be
+  explained once, not many times over. Without the cap Eq. 4.6 is unbounded: started at the true pose, E_dissim
+  alone drifted to 30-50 mm All-21 error with bones 50-60 % too long (single-frame fits, see
+  :mod:`hands.papers.modelloss.tracker`); with the cap it stays at the truth. The denominator is Eq. 4.6's.
 * ``E_collision`` sums the **normalised** 3D overlap ``S_jk / sqrt(S_jj S_kk)`` (1 for two coincident identical
-  Gaussians, dimensionless) in excess of the overlap of two touching 1-sigma spheres, over the pairs of
+  Gaussians, dimensionless) in excess of the overlap of two Gaussians whose spheres of radius ``r sigma`` touch
+  (``r`` = ``loss.collision_radius``, default :data:`COLLISION_RADIUS`), over the pairs of
   :func:`collision_pair_mask` (see :func:`e_collision` for why). The thesis does not give the unit of its
   Eq. 4.7; a raw overlap in m^3 or mm^3 would be ~1e-6 or ~1e3 per pair, and it grows with sigma^3, which would
   reward shrinking the hand. The normalised overlap is scale-free.
@@ -33,6 +36,7 @@ from hands.models.skeleton import Skeleton
 from hands.models.sog import gaussian_overlap, project_sog
 
 __all__ = [
+    "COLLISION_RADIUS",
     "collision_pair_mask",
     "depth_weight",
     "e_bone",
@@ -48,6 +52,11 @@ __all__ = [
 ]
 
 M_TO_MM = 1000.0
+
+#: collision radius ``r`` (in sigmas) of :func:`e_collision`: the largest value at which E_collision is 0 on at
+#: least ~94 % of true NYU-like poses (1,000 train and 1,000 test poses, fixed sigma: 0 on 94.3 % / 93.4 % at
+#: 0.75, 91.6 % / 90.6 % at 0.8, 0 % at 1.0; measured with :func:`hands.papers.modelloss.tracker.collision_at_truth`).
+COLLISION_RADIUS = 0.75
 
 
 # ---------------------------------------------------------------------------------------------- E_dissim
@@ -102,11 +111,14 @@ def s_sim(
     z_p_mm: Tensor,
     sigma_h_mm: Tensor,
     self_similarity: Tensor | None = None,
+    cap: bool = True,
 ) -> Tensor:
     """Depth-weighted overlap of image and projected model Gaussians, normalised (Eq. 4.4-4.6).
 
-    ``S_sim = sum_i sum_p Delta(i, p) S_ip / sum_i sum_k S_ik`` with the 2D overlaps ``S`` of
-    :func:`hands.models.sog.gaussian_overlap` (unnormalised Gaussians, Eq. 3.7).
+    ``S_sim = sum_i min(sum_p Delta(i, p) S_ip, S_ii) / sum_i sum_k S_ik`` with the 2D overlaps ``S`` of
+    :func:`hands.models.sog.gaussian_overlap` (unnormalised Gaussians, Eq. 3.7, so ``S_ii = pi sigma_i^2``).
+    The cap (``cap=True``) bounds what one image Gaussian can contribute by what it would contribute if it
+    were explained exactly (see the module docstring); ``cap=False`` is Eq. 4.6 as printed.
 
     Args:
         img_mu: ``(B, N, 2)`` image Gaussian centres, px.
@@ -118,15 +130,22 @@ def s_sim(
         z_p_mm: ``(B, G)`` model depths ``z_p``, mm.
         sigma_h_mm: ``(B, G)`` 3D standard deviations, mm (for ``Delta``).
         self_similarity: optional precomputed denominator ``(B,)`` (:func:`image_self_similarity`).
+        cap: cap each image Gaussian's explained overlap at its self-overlap.
 
     Returns:
-        ``(B,)`` ``S_sim`` (0 for a frame without image Gaussians).
+        ``(B,)`` ``S_sim`` in ``[0, 1]`` with the cap (0 for a frame without image Gaussians).
     """
     if self_similarity is None:
         self_similarity = image_self_similarity(img_mu, img_sigma, img_mask)
-    s_ip = gaussian_overlap(img_mu, img_sigma, mu_p, sigma_p)  # Eq. 4.4, (B, N, G)
+    mask = img_mask.to(mu_p.dtype)
+    # masked slots may carry sigma 0: give them a harmless sigma (their overlap is multiplied by 0 below)
+    sigma_i = torch.where(img_mask, img_sigma, torch.ones_like(img_sigma))
+    s_ip = gaussian_overlap(img_mu, sigma_i, mu_p, sigma_p)  # Eq. 4.4, (B, N, G)
     delta = depth_weight(img_depth_mm, z_p_mm, sigma_h_mm)  # Eq. 4.5
-    num = (s_ip * delta * img_mask.to(s_ip.dtype)[:, :, None]).sum(dim=(1, 2))
+    explained = (s_ip * delta).sum(dim=2)  # (B, N)
+    if cap:
+        explained = torch.minimum(explained, torch.pi * sigma_i * sigma_i)  # S_ii of Eq. 3.7, d = 2
+    num = (explained * mask).sum(dim=1)
     return num / self_similarity.clamp_min(torch.finfo(num.dtype).tiny)  # Eq. 4.6
 
 
@@ -139,6 +158,7 @@ def e_dissim(
     img_depth_mm: Tensor,
     img_mask: Tensor,
     self_similarity: Tensor | None = None,
+    cap: bool = True,
 ) -> Tensor:
     """Dissimilarity ``E_dissim = -S_sim`` between the SoG hand and the image Gaussians (Eq. 4.4-4.6).
 
@@ -154,14 +174,15 @@ def e_dissim(
         img_depth_mm: ``(B, N)`` mm.
         img_mask: ``(B, N)`` bool.
         self_similarity: optional precomputed denominator of Eq. 4.6, ``(B,)``.
+        cap: cap each image Gaussian's explained overlap at its self-overlap (:func:`s_sim`).
 
     Returns:
-        ``(B,)`` dimensionless, ``<= 0``.
+        ``(B,)`` dimensionless, in ``[-1, 0]`` with the cap.
     """
     mu_p, sigma_p = project_sog(mu, sigma, K)
     sigma_mm = sigma * M_TO_MM
     z_p = mu[..., 2] * M_TO_MM - sigma_mm
-    return -s_sim(img_mu, img_sigma, img_depth_mm, img_mask, mu_p, sigma_p, z_p, sigma_mm, self_similarity)
+    return -s_sim(img_mu, img_sigma, img_depth_mm, img_mask, mu_p, sigma_p, z_p, sigma_mm, self_similarity, cap)
 
 
 # ---------------------------------------------------------------------------------------------- E_collision
@@ -213,37 +234,43 @@ def normalised_overlap(mu_a: Tensor, sigma_a: Tensor, mu_b: Tensor, sigma_b: Ten
     return s / norm
 
 
-def touching_overlap(sigma_a: Tensor, sigma_b: Tensor, d: int = 3) -> Tensor:
-    """Normalised overlap of two Gaussians whose 1-sigma spheres just touch (``|mu_a - mu_b| = sa + sb``).
+def touching_overlap(sigma_a: Tensor, sigma_b: Tensor, d: int = 3, radius: float = 1.0) -> Tensor:
+    """Normalised overlap of two Gaussians whose ``radius``-sigma spheres just touch (``|mu_a - mu_b| = r (sa + sb)``).
 
     Args:
         sigma_a: ``(...)`` standard deviations.
         sigma_b: ``(...)`` same unit, broadcastable.
         d: dimension.
+        radius: ``r``, sphere radius in sigmas.
 
     Returns:
-        ``(...)`` ``(2 sa sb / (sa^2 + sb^2))^(d/2) exp(-(sa + sb)^2 / (2 (sa^2 + sb^2)))`` (``e^-1`` for equal sigmas).
+        ``(...)`` ``(2 sa sb / (sa^2 + sb^2))^(d/2) exp(-r^2 (sa + sb)^2 / (2 (sa^2 + sb^2)))`` (``e^-r^2`` for equal
+        sigmas).
     """
     var = sigma_a * sigma_a + sigma_b * sigma_b
-    return (2.0 * sigma_a * sigma_b / var) ** (0.5 * d) * torch.exp(-((sigma_a + sigma_b) ** 2) / (2.0 * var))
+    ratio = (2.0 * sigma_a * sigma_b / var) ** (0.5 * d)
+    return ratio * torch.exp(-(radius**2) * (sigma_a + sigma_b) ** 2 / (2.0 * var))
 
 
-def e_collision(mu: Tensor, sigma: Tensor, pair_mask: Tensor) -> Tensor:
-    """Collision prior (Eq. 4.7): overlap of model Gaussians on non-adjacent parts beyond 1-sigma contact.
+def e_collision(mu: Tensor, sigma: Tensor, pair_mask: Tensor, radius: float = COLLISION_RADIUS) -> Tensor:
+    """Collision prior (Eq. 4.7): overlap of model Gaussians on non-adjacent parts beyond contact at ``r`` sigma.
 
-    ``E_collision = sum_{(j, k) in pairs} max(0, O_jk - O_jk^touch)`` with ``O`` the normalised overlap
-    (:func:`normalised_overlap`) and ``O^touch`` its value when the two 1-sigma spheres touch
+    ``E_collision = sum_{(j, k) in pairs} max(0, O_jk - O_jk^touch(r))`` with ``O`` the normalised overlap
+    (:func:`normalised_overlap`) and ``O^touch(r)`` its value when the two spheres of radius ``r sigma`` touch
     (:func:`touching_overlap`). The thesis sums the plain overlaps ``S_jk`` "to ensure that the surface
-    represented by the 1-sigma isosurface ... does not interpenetrate"; the plain sum is dominated by
-    neighbouring fingers that touch in every normal pose (builtin hand: 16.2 at the rest pose, 11.1 with spread
-    fingers, 26.1 with two crossed fingers), so with ``l_collision = 0.6`` it outweighs ``E_dissim`` (about -2)
-    and pushes the fingers apart. Counting only the overlap beyond contact keeps the intent of the thesis and
-    gives 0.27 at rest, 0.25 spread, 4.1 crossed, 0.69 for a fist (:func:`collision_pair_mask` pairs).
+    represented by the 1-sigma isosurface ... does not interpenetrate". Documented deviation: the 1-sigma
+    spheres of neighbouring fingers' knuckle Gaussians overlap in every natural pose (the SoG fit of the mesh
+    makes them a little fatter than the flesh, so that ~90 % of the surface lies inside 1 sigma), so the plain sum
+    is > 0 on every true pose (0.24 on average) and its gradient spreads the fingers and shortens proximal bones.
+    Contact at ``r = 0.75`` sigma (:data:`COLLISION_RADIUS`) is 0 on ~94 % of true poses and still > 1 for
+    crossed fingers (index/middle crossed by 30 deg: 1.65; two fingers in the same place: 0.68 per Gaussian
+    pair).
 
     Args:
         mu: ``(B, G, 3)`` model Gaussian centres, metres.
         sigma: ``(B, G)`` metres.
         pair_mask: ``(G, G)`` bool from :func:`collision_pair_mask`.
+        radius: ``r``, contact radius in sigmas (1.0 = the thesis' 1-sigma spheres).
 
     Returns:
         ``(B,)`` dimensionless, ``>= 0``.
@@ -251,8 +278,10 @@ def e_collision(mu: Tensor, sigma: Tensor, pair_mask: Tensor) -> Tensor:
     g = mu.shape[1]
     if pair_mask.shape != (g, g):
         raise ValueError(f"e_collision: pair_mask must be ({g}, {g}), got {tuple(pair_mask.shape)}")
+    if not radius > 0:
+        raise ValueError(f"e_collision: radius must be > 0, got {radius}")
     o = normalised_overlap(mu, sigma, mu, sigma)  # (B, G, G); G ~ 70, so the full matrix is cheap
-    o_touch = touching_overlap(sigma[:, :, None], sigma[:, None, :])
+    o_touch = touching_overlap(sigma[:, :, None], sigma[:, None, :], radius=radius)
     return ((o - o_touch).clamp_min(0.0) * pair_mask.to(o.dtype)).sum(dim=(1, 2))
 
 

@@ -10,17 +10,9 @@ Methods (``config["model"]["method"]``):
   priors (``bone`` and ``lim`` > 0: the Malik et al., 2017 style). A Zhou et al. row sets them to 0.
 * ``"direct"``: encoder -> 21 x 3 keypoints, trained with ``E_joint`` (squared L2 in mm^2) only.
 
-Units: the terms of :mod:`hands.papers.modelloss.losses` (``E_joint`` in mm^2, ``E_collision`` normalised),
-except that the module uses ``E_dissim / N_m`` (Eq. 4.6 divided by the number of model Gaussians, ``N_m = 69``
-for the builtin hand). With Eq. 4.6 as it stands, ``l_dissim E_dissim`` (about -1.2 .. -1.5) outweighs every
-other A.1 term by about 100x, its optimum has oversized bones (S_sim grows with the model's size), and direct
-optimisation of one synthetic frame from a perturbed start (flat hand, 14 deg / 2 cm off) ends at 12.9 / 10.2 mm
-All-21 error (two frames) versus 4.9 / 9.8 mm for the joint term alone. Per model Gaussian, the A.1 weights put
-the terms within an order of magnitude of each other (``l E``: dissim -0.02, joint 0.005 at 10 mm on 6
-keypoints, bone 0.002 at ``|alpha|^2 = 20``) and the same fit reaches 4.7 / 4.6 mm All-21 (Unlab-15 5.5 /
-5.2 mm) versus 4.9 / 9.8 mm (6.7 / 13.5 mm) for the joint term alone: the generative term then helps the
-unlabelled keypoints, as in Table 4.1. The normalisation also makes the weight independent of how finely the SoG
-is discretised. The logged ``train/e_dissim`` is this scaled value.
+Units: the terms of :mod:`hands.papers.modelloss.losses` as they are (``E_dissim`` = ``-S_sim`` in ``[-1, 0]``
+with the per-image-Gaussian cap, ``E_joint`` in mm^2, ``E_collision`` normalised, contact radius
+``loss.collision_radius``). How the A.1 weights were checked on single frames: :mod:`hands.papers.modelloss.tracker`.
 
 Supervision (``model.supervision``): ``"lab6"`` uses the batch's labels on the wrist and the 5 fingertips
 (:data:`hands.models.keypoints.LAB_6`) only; ``"all21"`` uses every labelled keypoint. Labels are taken from the batch
@@ -114,6 +106,7 @@ class ModelLossModule(L.LightningModule):
         if not self.weights:
             raise ValueError(f"method {method!r} has no loss term with a positive weight: {c['loss']}")
         self.slack_mm = float(c["loss"]["slack_mm"])
+        self.collision_radius = float(c["loss"]["collision_radius"])
         self.lr = float(c["train"]["lr"])
         self.skeleton = skeleton
         self.sog = sog
@@ -160,9 +153,9 @@ class ModelLossModule(L.LightningModule):
             terms["dissim"] = losses.e_dissim(
                 out["mu"], out["sigma"], batch["K"], batch["img_mu"], batch["img_sigma"], batch["img_depth"],
                 batch["img_mask"], batch.get("img_self_sim"),
-            ).mean() / out["mu"].shape[1]  # fmt: skip  # per model Gaussian, see the module docstring
+            ).mean()  # fmt: skip
         if "collision" in w:
-            terms["collision"] = losses.e_collision(out["mu"], out["sigma"], self.pair_mask).mean()
+            terms["collision"] = losses.e_collision(out["mu"], out["sigma"], self.pair_mask, self.collision_radius).mean()
         if "bone" in w:
             terms["bone"] = losses.e_bone(out["alpha"]).mean()
         if "lim" in w:

@@ -1,0 +1,275 @@
+"""Single-frame tracker: the chapter-4 energy (Eq. 4.3) minimised directly over one frame's ``(theta, alpha)``.
+
+Appendix A.1: "To find the weights lambda ... an implementation of the losses as a traditional model-based tracker
+on single images was used as a proxy. The weights are tuned so that the different terms evaluate to similar
+values in this setting". This module is that proxy, with no network. It serves to
+
+1. prove every energy term on its own (``tests/papers/modelloss/test_energies.py``): started at the truth it
+   stays there, started from a perturbation it pulls toward the truth;
+2. check the weights (:func:`calibrate`): the weighted terms at perturbed starts;
+3. measure what the docstrings of :mod:`hands.papers.modelloss.losses` quote (:func:`collision_at_truth`).
+
+Parameters are the skeleton's (Section 4.2.1): ``theta (B, 26)`` = Euler XYZ global rotation (rad), wrist
+translation (m, camera frame), 20 articulation angles (rad); ``alpha (B, K)`` = bone-length PCA coefficients
+(Eq. 4.1). The optimiser is Adam on both (plain gradient descent, as a tracker on single images); the step of
+the translation is scaled to millimetres.
+
+Batches are those of :func:`hands.papers.modelloss.batches.make_batch` (``img_mu``, ``img_sigma``,
+``img_depth``, ``img_mask``, ``K``, ``keypoints``, ``label3d``; optionally ``label2d`` + ``rays``).
+
+Calibration procedure (run ``python -m hands.papers.modelloss.tracker``): 12 NYU-like training frames and 12 test
+frames, starts perturbed by uniform +-20 deg on every angle (articulation and global rotation) and +-15 mm on the
+wrist, bone PCA at the mean (``alpha = 0``). With the A.1 weights (``dissim = collision = 0.6``, ``bone = 1e-4``,
+``lim = 0.5``, ``joint = 8e-6``, E_joint in mm^2) the data terms at the starts are of the same size: weighted
+E_joint 0.07-0.08, E_lim 0.02-0.03, the drop of E_dissim from the truth to the start 0.04; E_collision is ~0
+(the starts seldom interpenetrate, it acts as a barrier) and E_bone 0 (``alpha = 0``). As the appendix says for the
+thesis, the A.1 weights therefore give terms of similar value in our units too, and they are used unchanged.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from hands.models.keypoints import LAB_6, UNLAB_15
+from hands.models.skeleton import Skeleton
+from hands.models.sog import SoGHand
+from hands.papers.modelloss import losses
+
+__all__ = [
+    "FitResult",
+    "calibrate",
+    "collision_at_truth",
+    "energy_terms",
+    "fit_frames",
+    "keypoint_error_mm",
+    "perturb",
+    "truth_alpha",
+]
+
+TERM_NAMES = ("dissim", "collision", "bone", "lim", "joint")
+
+
+def truth_alpha(skeleton: Skeleton, bone_lengths: Tensor, rel_eigenvalue: float = 1e-6) -> Tensor:
+    """Bone-PCA coefficients of true bone lengths, on the components with non-negligible variance.
+
+    The builtin hand's bone lengths depend on 10 shape betas, so about 10 of the 20 PCA eigenvalues are ~0; the
+    least-squares inverse would put enormous coefficients on them for sub-millimetre differences (the fingertip
+    keypoints are mesh vertices, not FK points). Those components are set to 0 here (< 1 mm length change).
+
+    Args:
+        skeleton: supplies ``bone_pca``.
+        bone_lengths: ``(B, 20)`` metres.
+        rel_eigenvalue: components with eigenvalue below this fraction of the largest are dropped.
+
+    Returns:
+        ``(B, K)`` coefficients.
+    """
+    pca = skeleton.bone_pca
+    alpha = pca.coefficients(bone_lengths.to(pca.mean.dtype))
+    keep = pca.eigenvalues[: pca.n_components] > rel_eigenvalue * pca.eigenvalues.max()
+    return alpha * keep.to(alpha.dtype)
+
+
+def perturb(theta: Tensor, generator: torch.Generator, angle_deg: float = 20.0, translation_mm: float = 15.0) -> Tensor:
+    """A start for the tracker: every angle moved by ``U(-angle, angle)``, the wrist by ``U(-t, t)`` per axis.
+
+    Args:
+        theta: ``(B, 26)`` true pose.
+        generator: torch generator (CPU).
+        angle_deg: angle perturbation bound, degrees (articulation and global Euler angles).
+        translation_mm: wrist perturbation bound per axis, mm.
+
+    Returns:
+        ``(B, 26)`` perturbed pose.
+    """
+    b = theta.shape[0]
+    u = torch.rand(b, 26, generator=generator, dtype=torch.float64).to(theta.dtype) * 2.0 - 1.0
+    scale = torch.full((26,), math.radians(angle_deg), dtype=theta.dtype)
+    scale[3:6] = translation_mm / 1000.0
+    return theta + u * scale
+
+
+def _decode(skeleton: Skeleton, sog: SoGHand, theta: Tensor, alpha: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    lengths = skeleton.bone_pca.lengths(alpha)  # Eq. 4.1
+    skel = skeleton(theta, lengths)
+    mu, sigma = sog.pose_from_skeleton(skel, lengths)
+    return skel.keypoints, mu, sigma
+
+
+def energy_terms(
+    theta: Tensor,
+    alpha: Tensor,
+    batch: Mapping[str, Tensor],
+    skeleton: Skeleton,
+    sog: SoGHand,
+    terms: Iterable[str] = TERM_NAMES,
+    supervised: Sequence[int] = LAB_6,
+    slack_mm: float = 0.0,
+    collision_radius: float = losses.COLLISION_RADIUS,
+) -> dict[str, Tensor]:
+    """Unweighted energy terms of Eq. 4.3 per frame, for skeleton parameters.
+
+    Args:
+        theta: ``(B, 26)`` pose.
+        alpha: ``(B, K)`` bone-PCA coefficients.
+        batch: image Gaussians, intrinsics and labels (see the module docstring).
+        skeleton, sog: the chapter-4 hand.
+        terms: which terms to compute (names of :data:`TERM_NAMES`).
+        supervised: keypoint indices that E_joint may use (default Lab-6).
+        slack_mm: slack of Eq. 4.11, mm.
+        collision_radius: contact radius of E_collision, sigmas.
+
+    Returns:
+        dict name -> ``(B,)`` (the units of :mod:`hands.papers.modelloss.losses`).
+    """
+    keypoints, mu, sigma = _decode(skeleton, sog, theta, alpha)
+    out: dict[str, Tensor] = {}
+    terms = tuple(terms)
+    if "dissim" in terms:
+        out["dissim"] = losses.e_dissim(
+            mu, sigma, batch["K"].to(mu.dtype), batch["img_mu"].to(mu.dtype), batch["img_sigma"].to(mu.dtype),
+            batch["img_depth"].to(mu.dtype), batch["img_mask"], batch.get("img_self_sim"),
+        )  # fmt: skip
+    if "collision" in terms:
+        out["collision"] = losses.e_collision(mu, sigma, losses.collision_pair_mask(sog.bone_index), collision_radius)
+    if "bone" in terms:
+        out["bone"] = losses.e_bone(alpha)
+    if "lim" in terms:
+        out["lim"] = skeleton.limit_energy(theta)
+    if "joint" in terms:
+        sup = torch.zeros(21, dtype=torch.bool)
+        sup[list(supervised)] = True
+        mask3d = batch["label3d"].bool() & sup
+        mask2d = batch["label2d"].bool() & sup & ~mask3d if "label2d" in batch else None
+        out["joint"] = losses.e_joint(
+            keypoints, batch["keypoints"].to(keypoints.dtype), mask3d, batch.get("rays"), mask2d, slack_mm
+        )
+    return out
+
+
+@dataclass
+class FitResult:
+    """Outcome of :func:`fit_frames`: the fitted ``theta (B, 26)``, ``alpha (B, K)`` and the final weighted terms."""
+
+    theta: Tensor
+    alpha: Tensor
+    terms: dict[str, Tensor]
+
+
+def fit_frames(
+    batch: Mapping[str, Tensor],
+    skeleton: Skeleton,
+    sog: SoGHand,
+    theta0: Tensor,
+    alpha0: Tensor,
+    weights: Mapping[str, float],
+    iterations: int = 300,
+    lr: float = 0.01,
+    lr_alpha: float = 0.05,
+    **term_options,
+) -> FitResult:
+    """Minimise ``sum_k lambda_k E_k`` (Eq. 4.3) over each frame's ``(theta, alpha)`` with Adam.
+
+    Frames are independent (the energy is a sum over frames). Terms with weight 0 are not computed.
+
+    Args:
+        batch: see the module docstring (B frames).
+        skeleton, sog: the chapter-4 hand (its dtype sets the computation's).
+        theta0: ``(B, 26)`` start pose.
+        alpha0: ``(B, K)`` start bone coefficients.
+        weights: term name -> lambda.
+        iterations: Adam steps.
+        lr: Adam step for the angles (rad); the wrist translation moves by ``lr / 10`` m per unit step.
+        lr_alpha: Adam step for ``alpha``.
+        **term_options: passed to :func:`energy_terms` (``supervised``, ``slack_mm``, ``collision_radius``).
+
+    Returns:
+        :class:`FitResult`.
+    """
+    active = {k: float(v) for k, v in weights.items() if float(v) > 0}
+    unknown = set(active) - set(TERM_NAMES)
+    if unknown:
+        raise ValueError(f"fit_frames: unknown terms {sorted(unknown)} (known: {TERM_NAMES})")
+    dtype = skeleton.rest_lengths.dtype
+    theta = theta0.detach().to(dtype).clone().requires_grad_(True)
+    alpha = alpha0.detach().to(dtype).clone().requires_grad_(True)
+    opt = torch.optim.Adam([{"params": [theta], "lr": lr}, {"params": [alpha], "lr": lr_alpha}])
+    step_scale = torch.ones(26, dtype=dtype)
+    step_scale[3:6] = 0.1  # translation in metres: 1 mm steps where the angles take 0.01 rad steps
+    for _ in range(int(iterations)):
+        opt.zero_grad()
+        t = energy_terms(theta, alpha, batch, skeleton, sog, active, **term_options)
+        total = sum(active[k] * v for k, v in t.items()).sum()
+        total.backward()
+        theta.grad.mul_(step_scale)
+        opt.step()
+    with torch.no_grad():
+        t = energy_terms(theta, alpha, batch, skeleton, sog, TERM_NAMES, **term_options)
+    return FitResult(theta.detach(), alpha.detach(), {k: active.get(k, 0.0) * v for k, v in t.items()})
+
+
+def keypoint_error_mm(
+    skeleton: Skeleton, theta: Tensor, alpha: Tensor, truth: Tensor, subset: Sequence[int] | None = None
+) -> Tensor:
+    """Mean keypoint error per frame, mm.
+
+    Args:
+        skeleton: the chapter-4 skeleton.
+        theta: ``(B, 26)``.
+        alpha: ``(B, K)``.
+        truth: ``(B, 21, 3)`` true keypoints, metres.
+        subset: keypoint indices (e.g. :data:`hands.models.keypoints.UNLAB_15`), None = all 21.
+
+    Returns:
+        ``(B,)`` mm.
+    """
+    kp = skeleton(theta, skeleton.bone_pca.lengths(alpha)).keypoints
+    err = (kp - truth.to(kp.dtype)).norm(dim=-1) * 1000.0
+    return (err if subset is None else err[:, list(subset)]).mean(dim=1)
+
+
+def collision_at_truth(
+    skeleton: Skeleton, sog: SoGHand, theta: Tensor, bone_lengths: Tensor, radius: float = losses.COLLISION_RADIUS
+) -> Tensor:
+    """E_collision at true poses (no image needed): ``(B,)``.
+
+    Args:
+        skeleton, sog: the chapter-4 hand.
+        theta: ``(B, 26)`` true poses.
+        bone_lengths: ``(B, 20)`` true bone lengths, metres.
+        radius: contact radius, sigmas.
+    """
+    with torch.no_grad():
+        _, mu, sigma = _decode(skeleton, sog, theta, truth_alpha(skeleton, bone_lengths))
+        return losses.e_collision(mu, sigma, losses.collision_pair_mask(sog.bone_index), radius)
+
+
+def calibrate(
+    batch: Mapping[str, Tensor],
+    skeleton: Skeleton,
+    sog: SoGHand,
+    theta_true: Tensor,
+    alpha_true: Tensor,
+    weights: Mapping[str, float],
+    seed: int = 0,
+    **term_options,
+) -> dict[str, dict[str, float]]:
+    """Weighted terms (batch means) at the truth and at perturbed starts (:func:`perturb`, ``alpha = 0``).
+
+    Returns:
+        ``{"truth": {term: value}, "start": {term: value}}``.
+    """
+    gen = torch.Generator().manual_seed(seed)
+    theta0 = perturb(theta_true, gen)
+    with torch.no_grad():
+        at_truth = energy_terms(theta_true, alpha_true, batch, skeleton, sog, TERM_NAMES, **term_options)
+        at_start = energy_terms(theta0, torch.zeros_like(alpha_true), batch, skeleton, sog, TERM_NAMES, **term_options)
+    return {
+        "truth": {k: float(weights.get(k, 0.0)) * float(v.mean()) for k, v in at_truth.items()},
+        "start": {k: float(weights.get(k, 0.0)) * float(v.mean()) for k, v in at_start.items()},
+    }
