@@ -7,7 +7,8 @@ in-plane rotation and translation, depth offset) and adds the quadtree image Gau
 (Sec. 4.2.2). Batch ``i`` is a pure function of ``(seed, i)``, whatever the number of DataLoader workers. The
 frames' uint16 depth is converted to float32 here, per batch.
 
-Batch dict (torch tensors; B frames, N = ``n_image_gaussians``; pixel conventions as in
+Batch dict (torch tensors; B frames, N = the most quadtree cells of a frame of the batch, at most
+``n_image_gaussians``; pixel conventions as in
 :mod:`hands.papers.modelloss.depthset`: pixel centres at integer coordinates, for ``K`` and ``img_mu`` alike):
 
 * ``depth (B, 1, 128, 128)`` float32 normalised depth in ``[-1, 1]`` (background 1);
@@ -17,7 +18,8 @@ Batch dict (torch tensors; B frames, N = ``n_image_gaussians``; pixel convention
   may use, after ``supervision``); ``rays (B, 21, 3)`` float32 unit rays of the labels (Eq. 4.10);
 * ``source (B,)`` int64 (0 nyu, 1 handid, 2 him); ``subject (B,)``, ``index (B,)`` int64 (frame in its set);
 * ``img_mu (B, N, 2)`` float32 px ``(x, y)``, ``img_sigma (B, N)`` float32 px, ``img_depth (B, N)`` float32 mm,
-  ``img_mask (B, N)`` bool (quadtree cells of ``depth_mm``; the smallest are dropped beyond N).
+  ``img_mask (B, N)`` bool (quadtree cells of ``depth_mm``; the smallest are dropped beyond ``n_image_gaussians``),
+  ``img_dropped (B,)`` int64 cells dropped per frame.
 
 :func:`eval_batches` yields the same dict without augmentation, plus ``keypoints_true (B, 21, 3)``.
 
@@ -223,7 +225,7 @@ def augment_frame(
 def make_batch(
     frames: Sequence[tuple[DepthSet, int]],
     supervision: str = "lab6",
-    n_image_gaussians: int = 256,
+    n_image_gaussians: int = 2048,
     quadtree_threshold_mm: float = 20.0,
     augmentations: Sequence[Augmentation] | None = None,
     with_truth: bool = False,
@@ -234,7 +236,8 @@ def make_batch(
         frames: ``(set, index)`` pairs.
         supervision: ``"lab6"`` (NYU/HIM labels only for wrist + tips) or ``"all21"``; HANDID frames keep
             their own labels either way.
-        n_image_gaussians: N, quadtree slots per frame.
+        n_image_gaussians: at most this many quadtree cells per frame (smallest dropped first, counted in
+            ``img_dropped``); the slots are trimmed to the fullest frame of the batch.
         quadtree_threshold_mm: split threshold ``c`` (Sec. 4.2.2), mm.
         augmentations: one per frame, or None (no augmentation).
         with_truth: add ``keypoints_true (B, 21, 3)`` (evaluation only).
@@ -265,6 +268,7 @@ def make_batch(
             cols[key].append(val)
     depth_mm = np.stack(cols["depth_mm"]).astype(np.float32)
     g = quadtree_gaussians_batch(depth_mm, n_image_gaussians, quadtree_threshold_mm)
+    n_used = max(int(g.mask.sum(axis=1).max(initial=0)), 1)  # trim the padding to the fullest frame of the batch
 
     def f32(key: str) -> torch.Tensor:
         return torch.as_tensor(np.stack(cols[key]).astype(np.float32))
@@ -281,10 +285,11 @@ def make_batch(
         "source": torch.as_tensor(np.array(cols["source"], dtype=np.int64)),
         "subject": torch.as_tensor(np.array(cols["subject"], dtype=np.int64)),
         "index": torch.as_tensor(np.array(cols["index"], dtype=np.int64)),
-        "img_mu": torch.as_tensor(g.centres),
-        "img_sigma": torch.as_tensor(g.sigmas),
-        "img_depth": torch.as_tensor(g.depths),
-        "img_mask": torch.as_tensor(g.mask),
+        "img_mu": torch.as_tensor(g.centres[:, :n_used]),
+        "img_sigma": torch.as_tensor(g.sigmas[:, :n_used]),
+        "img_depth": torch.as_tensor(g.depths[:, :n_used]),
+        "img_mask": torch.as_tensor(g.mask[:, :n_used]),
+        "img_dropped": torch.as_tensor(g.n_dropped),
     }
     if with_truth:
         batch["keypoints_true"] = f32("keypoints_true")
@@ -319,7 +324,7 @@ class MixedBatches(torch.utils.data.IterableDataset):
         batch_size: int = 16,
         seed: int = 0,
         supervision: str = "lab6",
-        n_image_gaussians: int = 256,
+        n_image_gaussians: int = 2048,
         quadtree_threshold_mm: float = 20.0,
         augment: bool = True,
         aug_ranges: Mapping[str, float] | None = None,
@@ -401,7 +406,7 @@ def eval_batches(
     depthset: DepthSet,
     batch_size: int = 16,
     supervision: str = "all21",
-    n_image_gaussians: int = 256,
+    n_image_gaussians: int = 2048,
     quadtree_threshold_mm: float = 20.0,
 ) -> Iterator[dict[str, torch.Tensor]]:
     """The frames of ``depthset`` in order, as batch dicts without augmentation (plus ``keypoints_true``).

@@ -56,7 +56,7 @@ TRAIN = {
     "lr": 1e-3,  # Adam; the thesis used 1e-5 with an ImageNet-pretrained encoder, we train from scratch
     "augment": True,
     "quadtree_threshold_mm": 20.0,  # c of section 4.2.2
-    "n_image_gaussians": 256,  # image Gaussians kept per frame (smallest cells dropped first)
+    "n_image_gaussians": 2048,  # cap on image Gaussians per frame (NYU-like crops have <= ~600 cells: all kept)
 }
 
 EVAL = {

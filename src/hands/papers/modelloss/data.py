@@ -137,7 +137,7 @@ def nyu_from_folder(
     their mean, then re-centred (:func:`hands.data.depth.preprocess_depth`). Subjects: ``train`` = 0; ``test``:
     frames ``0..2439`` subject 1, the rest subject 2 (the NYU test set holds two users, the first 2440 frames
     the first one: M. Oberweger, github.com/moberweger/deep-prior-pp issue #4, as used by DeepPrior++).
-    ``bone_lengths`` come from the 21 keypoints, ``betas`` are NaN.
+    ``bone_lengths`` come from the 21 keypoints, ``betas`` and ``theta`` are NaN.
 
     Args:
         root: dataset folder holding ``train/`` and ``test/``.
@@ -189,6 +189,7 @@ def nyu_from_folder(
             subject=subject,
             bone_lengths=np.linalg.norm(kp[:, children] - kp[:, parents], axis=-1),
             betas=np.full((m, 10), np.nan),
+            theta=np.full((m, 26), np.nan),
             source="nyu",
             fingerprint=fp,
         )

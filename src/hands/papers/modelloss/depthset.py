@@ -42,7 +42,7 @@ __all__ = ["ARRAYS", "DEPTH_STEP_MM", "SOURCES", "DepthSet", "cached_depthset", 
 SOURCES = ("nyu", "handid", "him")  # index = the batch's ``source`` id
 DEPTH_STEP_MM = 0.1  # depth is stored (and generated) on this grid: uint16 tenths of a millimetre
 ARRAYS = ("depth_dmm", "K", "centre", "keypoints", "keypoints_true", "label3d", "label2d", "rays", "subject",
-          "bone_lengths", "betas")  # fmt: skip
+          "bone_lengths", "betas", "theta")  # fmt: skip
 
 
 def quantize_dmm(depth_mm: np.ndarray) -> np.ndarray:
@@ -79,6 +79,9 @@ class DepthSet:
         subject: ``(N,)`` int64 subject id.
         bone_lengths: ``(N, 20)`` float64 true bone lengths, metres.
         betas: ``(N, 10)`` float64 shape parameters of the rendered hand (NaN for real data).
+        theta: ``(N, 26)`` float64 true pose of the chapter-4 skeleton (Euler XYZ rotation, wrist position in
+            metres in the camera frame, 20 articulation angles; with ``bone_lengths`` its forward kinematics
+            reproduce ``keypoints_true`` to < 1 mm; NaN for real data). Used by the single-frame tracker.
         source: ``"nyu"``, ``"handid"`` or ``"him"``.
         fingerprint: hash of everything the data depends on.
     """
@@ -94,6 +97,7 @@ class DepthSet:
     subject: np.ndarray
     bone_lengths: np.ndarray
     betas: np.ndarray
+    theta: np.ndarray
     source: str
     fingerprint: str
 
@@ -147,7 +151,7 @@ class DepthSet:
         expected = {
             "depth_dmm": (n, *s), "K": (n, 3, 3), "centre": (n, 3), "keypoints": (n, 21, 3),
             "keypoints_true": (n, 21, 3), "label3d": (n, 21), "label2d": (n, 21), "rays": (n, 21, 3),
-            "subject": (n,), "bone_lengths": (n, 20), "betas": (n, 10),
+            "subject": (n,), "bone_lengths": (n, 20), "betas": (n, 10), "theta": (n, 26),
         }  # fmt: skip
         for name, shape in expected.items():
             a = getattr(self, name)

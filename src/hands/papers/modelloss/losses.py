@@ -10,7 +10,8 @@ Units (chosen so that the A.1 weights give terms of similar magnitude, as the ap
   image Gaussian's explained overlap ``sum_p Delta(i, p) S_ip`` is capped at its self-overlap ``S_ii`` (as in the
   SoG trackers this chapter builds on, Stoll et al. 2011 and Sridhar et al. 2015), so an image region can be
   explained once, not many times over. Without the cap Eq. 4.6 is unbounded: started at the true pose, E_dissim
-  alone drifted to 30-50 mm All-21 error with bones 50-60 % too long (single-frame fits, see
+  alone drifted to 30-50 mm All-21 error, with bones 50-60 % too long when sigma grew with the bone length and
+  25-50 % too short (Gaussians piled up) with the fixed sigma of Eq. 4.2 (single-frame fits, see
   :mod:`hands.papers.modelloss.tracker`); with the cap it stays at the truth. The denominator is Eq. 4.6's.
 * ``E_collision`` sums the **normalised** 3D overlap ``S_jk / sqrt(S_jj S_kk)`` (1 for two coincident identical
   Gaussians, dimensionless) in excess of the overlap of two Gaussians whose spheres of radius ``r sigma`` touch

@@ -63,7 +63,8 @@ __all__ = [
 
 # Bump when the output of any generator changes (it is part of every fingerprint, so caches are rebuilt).
 # 2: one pixel convention (integer centres) in the crop and the annotations; depth held as uint16.
-GENERATOR_VERSION = "synthetic-depth-2"
+# 3: the true skeleton pose ``theta`` is stored with every frame (for the single-frame tracker).
+GENERATOR_VERSION = "synthetic-depth-3"
 
 NYU_K = (588.03, 587.07, 320.0, 240.0)  # hands.data.nyu intrinsics (fx, fy, cx, cy), 640 x 480
 # Intel RealSense SR300 depth camera (HANDID and HIM / BigHand2.2M were captured with it), 640 x 480; typical
@@ -313,14 +314,16 @@ def _generate(
     betas = subject_betas[which].astype(np.float64)
 
     out = {k: [] for k in ("K", "centre", "keypoints", "keypoints_true", "label3d", "label2d", "rays")}
+    theta = np.zeros((n, 26))
     depth_dmm = np.zeros((n, CROP_SIZE, CROP_SIZE), np.uint16)  # filled in place: no float copy of the whole set
     chunk = 256
     for s in range(0, n, chunk):
         e = min(s + chunk, n)
-        verts, kp, dorsal, _ = _pose_hands(model, skeleton, betas[s:e], angles[s:e], rotations[s:e])
+        verts, kp, dorsal, theta[s:e] = _pose_hands(model, skeleton, betas[s:e], angles[s:e], rotations[s:e])
         shift = target[s:e] - kp.mean(axis=1)  # the mean keypoint lands on the sampled image position / depth
         verts = verts + shift[:, None]
         kp = kp + shift[:, None]
+        theta[s:e, 3:6] = kp[:, 0]  # the skeleton's wrist translation = the wrist keypoint
         if spec.labels == "him":
             bias = him_bias_mm(kp, dorsal, angles[s:e], **(him_bias or HIM_BIAS_MM))
             labels = kp + (bias / 1000.0)[..., None] * _unit(kp)
@@ -367,6 +370,7 @@ def _generate(
         subject=subject_ids[which].astype(np.int64),
         bone_lengths=np.linalg.norm(kp_true[:, children] - kp_true[:, parents], axis=-1),
         betas=betas,
+        theta=theta,
         source=spec.source,
         fingerprint=fp,
     )

@@ -54,12 +54,13 @@ __all__ = [
 TERM_NAMES = ("dissim", "collision", "bone", "lim", "joint")
 
 
-def truth_alpha(skeleton: Skeleton, bone_lengths: Tensor, rel_eigenvalue: float = 1e-6) -> Tensor:
+def truth_alpha(skeleton: Skeleton, bone_lengths: Tensor, rel_eigenvalue: float = 1e-3) -> Tensor:
     """Bone-PCA coefficients of true bone lengths, on the components with non-negligible variance.
 
-    The builtin hand's bone lengths depend on 10 shape betas, so about 10 of the 20 PCA eigenvalues are ~0; the
-    least-squares inverse would put enormous coefficients on them for sub-millimetre differences (the fingertip
-    keypoints are mesh vertices, not FK points). Those components are set to 0 here (< 1 mm length change).
+    The builtin hand's bone lengths depend on 10 shape betas, so 10 of the 20 PCA eigenvalues are ~0 and two more
+    are < 1e-4 of the largest; the least-squares inverse puts coefficients of 5-200 on them for the sub-millimetre,
+    pose-dependent differences of the measured bone lengths (the fingertip keypoints are mesh vertices, not FK
+    points). Components below ``rel_eigenvalue`` of the largest are set to 0 here (< 0.5 mm of length).
 
     Args:
         skeleton: supplies ``bone_pca``.
@@ -111,6 +112,7 @@ def energy_terms(
     supervised: Sequence[int] = LAB_6,
     slack_mm: float = 0.0,
     collision_radius: float = losses.COLLISION_RADIUS,
+    dissim_cap: bool = True,
 ) -> dict[str, Tensor]:
     """Unweighted energy terms of Eq. 4.3 per frame, for skeleton parameters.
 
@@ -123,6 +125,7 @@ def energy_terms(
         supervised: keypoint indices that E_joint may use (default Lab-6).
         slack_mm: slack of Eq. 4.11, mm.
         collision_radius: contact radius of E_collision, sigmas.
+        dissim_cap: cap each image Gaussian's explained overlap (``False``: Eq. 4.6 as printed).
 
     Returns:
         dict name -> ``(B,)`` (the units of :mod:`hands.papers.modelloss.losses`).
@@ -133,7 +136,7 @@ def energy_terms(
     if "dissim" in terms:
         out["dissim"] = losses.e_dissim(
             mu, sigma, batch["K"].to(mu.dtype), batch["img_mu"].to(mu.dtype), batch["img_sigma"].to(mu.dtype),
-            batch["img_depth"].to(mu.dtype), batch["img_mask"], batch.get("img_self_sim"),
+            batch["img_depth"].to(mu.dtype), batch["img_mask"], batch.get("img_self_sim"), dissim_cap,
         )  # fmt: skip
     if "collision" in terms:
         out["collision"] = losses.e_collision(mu, sigma, losses.collision_pair_mask(sog.bone_index), collision_radius)
@@ -169,13 +172,20 @@ def fit_frames(
     alpha0: Tensor,
     weights: Mapping[str, float],
     iterations: int = 300,
-    lr: float = 0.01,
-    lr_alpha: float = 0.05,
+    lr: float | None = None,
+    lr_alpha: float | None = None,
+    optimizer: str = "adam",
     **term_options,
 ) -> FitResult:
-    """Minimise ``sum_k lambda_k E_k`` (Eq. 4.3) over each frame's ``(theta, alpha)`` with Adam.
+    """Minimise ``sum_k lambda_k E_k`` (Eq. 4.3) over each frame's ``(theta, alpha)``.
 
     Frames are independent (the energy is a sum over frames). Terms with weight 0 are not computed.
+
+    Optimisers: ``"adam"`` (default; robust steps of about ``lr`` whatever the gradient's size, good for pulling
+    back from a perturbation) and ``"gd"`` (gradient descent with momentum 0.9: steps proportional to the
+    gradient). Use ``"gd"`` to ask whether a start is a minimum: on a plateau (E_dissim is flat where every
+    image Gaussian is already fully explained) Adam's normalised steps still walk at ``lr`` per step along
+    gradients of 1e-4, gradient descent does not.
 
     Args:
         batch: see the module docstring (B frames).
@@ -184,8 +194,10 @@ def fit_frames(
         alpha0: ``(B, K)`` start bone coefficients.
         weights: term name -> lambda.
         iterations: Adam steps.
-        lr: Adam step for the angles (rad); the wrist translation moves by ``lr / 10`` m per unit step.
-        lr_alpha: Adam step for ``alpha``.
+        lr: step for the angles (Adam: rad per step, default 0.01; gd: rad per unit gradient, default 0.005);
+            the wrist translation uses ``lr / 10`` (Adam: m per step) or ``lr / 250`` (gd).
+        lr_alpha: step for ``alpha`` (Adam default 0.05, gd default 1.0).
+        optimizer: ``"adam"`` or ``"gd"``.
         **term_options: passed to :func:`energy_terms` (``supervised``, ``slack_mm``, ``collision_radius``).
 
     Returns:
@@ -195,22 +207,31 @@ def fit_frames(
     unknown = set(active) - set(TERM_NAMES)
     if unknown:
         raise ValueError(f"fit_frames: unknown terms {sorted(unknown)} (known: {TERM_NAMES})")
+    if optimizer not in ("adam", "gd"):
+        raise ValueError(f"fit_frames: optimizer must be 'adam' or 'gd', got {optimizer!r}")
+    adam = optimizer == "adam"
+    lr = (0.01 if adam else 0.005) if lr is None else float(lr)
+    lr_alpha = (0.05 if adam else 1.0) if lr_alpha is None else float(lr_alpha)
     dtype = skeleton.rest_lengths.dtype
     theta = theta0.detach().to(dtype).clone().requires_grad_(True)
     alpha = alpha0.detach().to(dtype).clone().requires_grad_(True)
-    opt = torch.optim.Adam([{"params": [theta], "lr": lr}, {"params": [alpha], "lr": lr_alpha}])
+    groups = [{"params": [theta], "lr": lr}, {"params": [alpha], "lr": lr_alpha}]
+    opt = torch.optim.Adam(groups) if adam else torch.optim.SGD(groups, momentum=0.9)
     step_scale = torch.ones(26, dtype=dtype)
-    step_scale[3:6] = 0.1  # translation in metres: 1 mm steps where the angles take 0.01 rad steps
+    # translation in metres: 1 mm steps where the angles take 0.01 rad (Adam); gd: gradients per metre are ~10x
+    # those per radian, and a radian is ~25x the hand's size in metres
+    step_scale[3:6] = 0.1 if adam else 0.004
     for _ in range(int(iterations)):
         opt.zero_grad()
         t = energy_terms(theta, alpha, batch, skeleton, sog, active, **term_options)
         total = sum(active[k] * v for k, v in t.items()).sum()
         total.backward()
-        theta.grad.mul_(step_scale)
+        if theta.grad is not None:  # (E_bone alone does not depend on theta)
+            theta.grad.mul_(step_scale)
         opt.step()
     with torch.no_grad():
-        t = energy_terms(theta, alpha, batch, skeleton, sog, TERM_NAMES, **term_options)
-    return FitResult(theta.detach(), alpha.detach(), {k: active.get(k, 0.0) * v for k, v in t.items()})
+        t = energy_terms(theta, alpha, batch, skeleton, sog, active, **term_options)
+    return FitResult(theta.detach(), alpha.detach(), {k: active[k] * v for k, v in t.items()})
 
 
 def keypoint_error_mm(
