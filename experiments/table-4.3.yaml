@@ -66,6 +66,14 @@ profiles:
       data: {n_train: 8000, n_handid: 2400, n_him: 8000, n_test: 1000, n_him_test: 500}
       train: {steps: 2400, batch_size: 16}
       model: {width: 16}
+  paper:
+    # the thesis's scale, for a GPU (--profile paper --set trainer.accelerator=gpu): ResNet-18 width 64, batch 16,
+    # NYU's 72,757 training / 8,252 test frames and HANDID's 3,601; the thesis gives no step count (budget here)
+    seeds: 3
+    overrides:
+      data: {n_train: 72757, n_handid: 3601, n_him: 72757, n_test: 8252, n_him_test: 2000}
+      train: {steps: 100000, batch_size: 16}
+      model: {width: 64}
 published:
   source: thesis Table 4.3; MDPC from section 4.3.4 (notes of experiments/published/table-4.3.csv)
   values:

@@ -47,7 +47,8 @@ def build_parser() -> argparse.ArgumentParser:
     _common(p)
     p.add_argument("tables", nargs="*", metavar="ID", help="table ids, e.g. 4.1 4.2")
     p.add_argument("--all", action="store_true", help="every table that has a spec")
-    p.add_argument("--profile", default="smoke", choices=("tiny", "smoke", "full"), help="budget (default smoke)")
+    profiles = ("tiny", "smoke", "full", "paper")
+    p.add_argument("--profile", default="smoke", choices=profiles, help="budget (default smoke)")
     p.add_argument("--rows", metavar="REGEX", help="only (re)compute rows whose name matches")
     p.add_argument("--seeds", type=int, metavar="N", help="number of seeds (default: the profile's)")
     p.add_argument(

@@ -113,7 +113,7 @@ _BUILTIN: tuple[Paper, ...] = (
         metrics="hands.papers.modelloss.config:METRICS",
         curves="hands.papers.modelloss.config:CURVES",
         ranges="hands.papers.modelloss.config:RANGES",
-        version="1",
+        version="2",  # 2: capped E_dissim, fixed sigma_h, E_collision contact radius (single-frame proofs)
     ),
 )
 

@@ -45,8 +45,13 @@ def test_s_sim_perfect_overlap_is_one():
     mu_eq[..., 2] = (490.0 / 1000.0 + sigma) * torch.ones_like(mu[..., 2])
     img_mu, img_sigma, _ = _image_from_model(mu_eq, sigma, K)
     mask = torch.ones(1, 3, dtype=torch.bool)
-    e = L.e_dissim(mu_eq, sigma, K, img_mu, img_sigma, img_z, mask)
+    e = L.e_dissim(mu_eq, sigma, K, img_mu, img_sigma, img_z, mask, cap=False)  # Eq. 4.6 as printed
     assert torch.allclose(e, torch.tensor([-1.0], dtype=F64), atol=1e-12)
+    # capped: every image Gaussian counts at most its self-overlap pi sigma_i^2 -> sum_i S_ii / sum_ik S_ik
+    capped = L.e_dissim(mu_eq, sigma, K, img_mu, img_sigma, img_z, mask)
+    s_ii = torch.pi * img_sigma[0] ** 2
+    expected = -s_ii.sum() / L.image_self_similarity(img_mu, img_sigma, mask)
+    assert torch.allclose(capped, expected, atol=1e-12) and -1.0 < float(capped) < -0.3
 
 
 def test_s_sim_single_pair_hand_computed():
@@ -134,8 +139,16 @@ def test_e_collision_values():
     touching = torch.tensor([[[0.0, 0.0, 0.5], [0.02, 0.0, 0.5]]], dtype=F64)
     same = torch.tensor([[[0.0, 0.0, 0.5], [0.0, 0.0, 0.5]]], dtype=F64)
     assert L.e_collision(far, sigma, pair).item() == 0.0
-    assert L.e_collision(touching, sigma, pair).item() == pytest.approx(0.0, abs=1e-12)
-    assert L.e_collision(same, sigma, pair).item() == pytest.approx(1.0 - math.exp(-1.0))
+    assert L.e_collision(touching, sigma, pair, radius=1.0).item() == pytest.approx(0.0, abs=1e-12)
+    # default contact radius r = 0.75 sigma: 1 - exp(-r^2 (2 sigma)^2 / (4 sigma^2)) = 1 - exp(-r^2)
+    assert L.e_collision(same, sigma, pair).item() == pytest.approx(1.0 - math.exp(-(L.COLLISION_RADIUS**2)))
+    assert L.e_collision(same, sigma, pair, radius=1.0).item() == pytest.approx(1.0 - math.exp(-1.0))
+    # touching 1-sigma spheres and 0.75-sigma spheres in contact (1.5 sigma apart) count 0; closer ones count
+    assert L.e_collision(touching, sigma, pair).item() == 0.0
+    contact = torch.tensor([[[0.0, 0.0, 0.5], [0.015, 0.0, 0.5]]], dtype=F64)
+    assert L.e_collision(contact, sigma, pair).item() == pytest.approx(0.0, abs=1e-12)
+    closer = torch.tensor([[[0.0, 0.0, 0.5], [0.012, 0.0, 0.5]]], dtype=F64)
+    assert L.e_collision(closer, sigma, pair).item() > 0.0
     assert L.e_collision(same, sigma, torch.zeros(2, 2, dtype=torch.bool)).item() == 0.0
     # the normalised overlap of two identical Gaussians is 1 and scale-free
     assert L.normalised_overlap(same * 1000, sigma * 1000, same * 1000, sigma * 1000)[0, 0, 1].item() == pytest.approx(

@@ -161,7 +161,7 @@ def test_e_lim_and_true_pose_is_better(hand, batch):
         return losses.e_dissim(dec["mu"], dec["sigma"], *args)
 
     true = dissim([0.0, 0.0, 0.0])
-    assert (true < -0.5).all()
+    assert (true < -0.3).all()  # capped S_sim: sum_i S_ii / sum_ik S_ik ~ 0.35-0.4 for a fully explained frame
     assert (true < dissim([0.03, 0.0, 0.0])).all() and (true < dissim([0.0, 0.0, 0.03])).all()
     dec = decode_hand(skeleton, sog, rot, wrist, art, alpha)
     assert torch.allclose(dec["keypoints"], batch["keypoints"], atol=1e-4)

@@ -30,7 +30,9 @@ from hands.harness.config import (
 )
 from hands.registry import Paper, get_paper
 
-PROFILES = ("tiny", "smoke", "full")  # in increasing budget: a table is never replaced by one of a lower profile
+PROFILES = ("tiny", "smoke", "full", "paper")  # increasing budget: a table is never replaced by a lower profile's
+#: Profiles every spec must define; ``paper`` (the thesis's own scale, for a GPU) is optional.
+REQUIRED_PROFILES = ("tiny", "smoke", "full")
 #: The most seeds a profile or ``--seeds`` may ask for (every seed trains every row once).
 MAX_SEEDS = 100
 
@@ -305,8 +307,10 @@ def load_spec(path: str | Path) -> Spec:
         columns.append(Column(metric, label, unit, better, decimals))
 
     profiles: dict[str, Profile] = {}
-    praw = ck.mapping(top["profiles"], "profiles", PROFILES, ())
-    for name in PROFILES:
+    praw = ck.mapping(
+        top["profiles"], "profiles", REQUIRED_PROFILES, tuple(p for p in PROFILES if p not in REQUIRED_PROFILES)
+    )
+    for name in (p for p in PROFILES if p in praw):
         key = f"profiles.{name}"
         p = ck.mapping(praw[name], key, ("seeds",), ("overrides",))
         profiles[name] = Profile(

@@ -45,8 +45,8 @@ import numpy as np
 import torch
 
 from hands.data.depth import BACKGROUND, CUBE_MM, Augmentation, normalize_depth, sample_augmentation
-from hands.models.keypoints import LAB_6
 from hands.data.quadtree import quadtree_gaussians_batch
+from hands.models.keypoints import LAB_6
 from hands.papers.modelloss.data import ModellossData
 from hands.papers.modelloss.depthset import SOURCES, DepthSet
 

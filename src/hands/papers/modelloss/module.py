@@ -155,7 +155,8 @@ class ModelLossModule(L.LightningModule):
                 batch["img_mask"], batch.get("img_self_sim"),
             ).mean()  # fmt: skip
         if "collision" in w:
-            terms["collision"] = losses.e_collision(out["mu"], out["sigma"], self.pair_mask, self.collision_radius).mean()
+            e_col = losses.e_collision(out["mu"], out["sigma"], self.pair_mask, self.collision_radius)
+            terms["collision"] = e_col.mean()
         if "bone" in w:
             terms["bone"] = losses.e_bone(out["alpha"]).mean()
         if "lim" in w:

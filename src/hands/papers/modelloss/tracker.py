@@ -35,7 +35,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from hands.models.keypoints import LAB_6, UNLAB_15
+from hands.models.keypoints import LAB_6
 from hands.models.skeleton import Skeleton
 from hands.models.sog import SoGHand
 from hands.papers.modelloss import losses
@@ -294,3 +294,49 @@ def calibrate(
         "truth": {k: float(weights.get(k, 0.0)) * float(v.mean()) for k, v in at_truth.items()},
         "start": {k: float(weights.get(k, 0.0)) * float(v.mean()) for k, v in at_start.items()},
     }
+
+
+def main(n_frames: int = 12, iterations: int = 300) -> None:
+    """Print the calibration of the module docstring and the single-frame fits (Unlab-15 / All-21, mm)."""
+    from hands.models import load_hand_model
+    from hands.models.keypoints import UNLAB_15
+    from hands.models.sog import sog_from_hand_model
+    from hands.papers.modelloss import config as cfg
+    from hands.papers.modelloss.batches import make_batch
+    from hands.papers.modelloss.synthetic import nyu_like
+
+    model = load_hand_model("builtin", "right", dtype=torch.float64)
+    skeleton = Skeleton.from_hand_model(model)
+    sog = sog_from_hand_model(model, skeleton)
+    weights = {k: float(cfg.LOSS[k]) for k in TERM_NAMES}
+    base = {k: weights[k] for k in ("joint", "lim", "bone")}
+    for split in ("train", "test"):
+        ds = nyu_like(n_frames, seed=5, split=split)
+        batch = make_batch([(ds, i) for i in range(len(ds))], with_truth=True)
+        batch = {k: (v.double() if v.is_floating_point() else v) for k, v in batch.items()}
+        theta = torch.tensor(ds.theta)
+        alpha = truth_alpha(skeleton, torch.tensor(ds.bone_lengths))
+        cal = calibrate(batch, skeleton, sog, theta, alpha, weights)
+        print(f"{split}: weighted terms at the truth  {_fmt(cal['truth'])}")
+        print(f"{split}: weighted terms at the starts {_fmt(cal['start'])}")
+        theta0 = perturb(theta, torch.Generator().manual_seed(1))
+        alpha0 = torch.zeros_like(alpha)
+        fits = {
+            "joint+lim+bone": base,
+            "+ collision": {**base, "collision": weights["collision"]},
+            "+ dissim": {**base, "dissim": weights["dissim"]},
+            "all terms (Eq. 4.3)": weights,
+        }
+        for name, w in fits.items():
+            fit = fit_frames(batch, skeleton, sog, theta0, alpha0, w, iterations)
+            unlab = keypoint_error_mm(skeleton, fit.theta, fit.alpha, batch["keypoints_true"], UNLAB_15).mean()
+            all21 = keypoint_error_mm(skeleton, fit.theta, fit.alpha, batch["keypoints_true"]).mean()
+            print(f"{split}: {name:22s} Unlab-15 {float(unlab):6.2f} mm  All-21 {float(all21):6.2f} mm")
+
+
+def _fmt(values: Mapping[str, float]) -> str:
+    return "  ".join(f"{k} {v:+.4f}" for k, v in values.items())
+
+
+if __name__ == "__main__":
+    main()
