@@ -264,12 +264,14 @@ def main(argv: list[str] | None = None) -> int:
 
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:  # Ctrl-C (130) or SIGTERM (143, see hands.harness.runner.Interrupted)
+        code = getattr(exc, "exit_code", 130)
+        what = "terminated (SIGTERM)" if code == 143 else "interrupted"
         print(
-            "hands: interrupted; finished rows are saved in the MLflow store, rerun the same command to resume",
+            f"hands: {what}; finished rows are saved in the MLflow store, rerun the same command to resume",
             file=sys.stderr,
         )
-        return 130
+        return code
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -23,6 +23,8 @@ class RunRecord:
     config_hash: str = ""
     curves: dict[str, dict[str, Any]] = field(default_factory=dict)
     images: dict[str, str] = field(default_factory=dict)  # name -> local file path
+    computed_commit: str = ""  # the git commit (+ " (dirty)") of the process that computed these results
+    computed_at: str = ""  # when they were computed ("YYYY-MM-DD HH:MM UTC")
 
 
 @dataclass

@@ -1,21 +1,33 @@
 """``hands reproduce``: rows x seeds of one or more tables, with MLflow runs, resume, and generated tables.
 
 Order of work for each table: resolve every row x seed to a config (paper defaults <- spec data/defaults <- profile
-<- row <- ``--set``) and a config hash; reuse a finished run with the same hash (from this invocation or the store)
-unless ``--force``; otherwise train it through the paper's ``run_row``. A row that raises is recorded as FAILED
-with its reason and the table still renders. Ctrl-C (or a killed process) loses at most the row in flight.
+<- row <- ``--set``) and its reuse key (:attr:`Item.config_hash`); reuse a finished run with the same key (from this
+invocation or the store) unless ``--force``; wait for a row another process is computing (a *claim*, see
+:mod:`hands.harness.tracking`); otherwise train it through the paper's ``run_row``. A row that raises is recorded
+as FAILED with its reason and the table still renders. Ctrl-C, SIGTERM or a killed process loses at most the rows
+in flight (a later run marks runs of dead processes KILLED and recomputes them).
+
+**The reuse key** hashes: the paper's name and ``version``, the resolved config, the seed, the data fingerprint
+(``synthetic-<hash>`` of the config's ``data`` section and the generators' ``GENERATOR_VERSION`` constants, or the
+user-data fingerprint with ``--data``), the hand-model id, and the code fingerprint
+(:func:`hands.harness.project.code_fingerprint`: the paper's package and the shared modules it runs). A row is
+reused only if all of them are unchanged; ``hands reproduce --dry-run`` says for each row why it is reused or
+computed.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
 import re
+import signal
 import tempfile
+import threading
 import time
 import traceback
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -24,14 +36,29 @@ from hands.errors import HandsError, SpecError
 from hands.harness import claims as claims_mod
 from hands.harness.config import OverrideError, check_overrides, flatten, merge, parse_set, stable_hash
 from hands.harness.context import RowContext, quiet_training
-from hands.harness.project import Project, data_fingerprint, file_id, git_state, package_versions
+from hands.harness.project import (
+    Project,
+    code_fingerprint,
+    data_fingerprint,
+    file_id,
+    git_state,
+    owner_alive,
+    package_versions,
+    process_owner,
+    synthetic_data_fingerprint,
+)
 from hands.harness.results import RowResult, RunRecord, TableResult
 from hands.harness.spec import Row, Spec, available_specs, load_spec, spec_path
 from hands.harness.tables import write_table
 
+#: Seconds between two looks at a row that another process is computing.
+WAIT_POLL_S = 2.0
+
 
 @dataclass
 class Options:
+    """The options of ``hands reproduce`` (see ``hands reproduce --help``)."""
+
     tables: list[str]
     all: bool = False
     profile: str = "smoke"
@@ -48,23 +75,92 @@ class Options:
 
 @dataclass
 class Item:
+    """One row x seed of a table, resolved.
+
+    Attributes:
+        config_hash: the reuse key (see the module docstring); ``hands.config_hash`` of its runs.
+        row_hash: paper, resolved config and seed only; finds the earlier run of the same row to say what changed.
+        data_fp: the data fingerprint (``hands.data_fingerprint``).
+        code_fp: the code fingerprint (``hands.code_fingerprint``).
+        generators: ``module -> GENERATOR_VERSION`` of the data generators the code uses.
+        selected: matched ``--rows``: computed if needed; unselected rows are only looked up.
+    """
+
     spec: Spec
     row: Row
     seed: int
     config: dict[str, Any]
     config_hash: str
     data_fp: str
-    selected: bool  # matched --rows: computed if needed; unselected rows are only looked up
+    selected: bool
+    row_hash: str = ""
+    code_fp: str = ""
+    generators: dict[str, str] = field(default_factory=dict)
 
 
 @dataclass
 class TablePlan:
+    """The items of one table and its seeds."""
+
     spec: Spec
     items: list[Item]
     seeds: list[int]
 
 
+class Interrupted(KeyboardInterrupt):
+    """Ctrl-C (SIGINT) or SIGTERM reached ``hands reproduce``; the runs in flight are marked KILLED.
+
+    Attributes:
+        signum: the signal; ``exit_code`` is ``128 + signum`` (130 for Ctrl-C, 143 for SIGTERM).
+    """
+
+    def __init__(self, signum: int = signal.SIGINT):
+        super().__init__(signal.Signals(signum).name)
+        self.signum = int(signum)
+        self.exit_code = 128 + self.signum
+
+
+@dataclass
+class Session:
+    """What every step of one ``hands reproduce`` invocation shares.
+
+    Attributes:
+        project, opts: the project and the command's options.
+        tracker: the :class:`~hands.harness.tracking.Tracker` of the store at ``uri``.
+        hm_source, hm_id: the hand model (``"builtin"`` or a path) and its id.
+        commit, dirty, versions: git state and package versions of this checkout.
+        common_tags: tags of every run it creates (git state, profile, hand model, versions, this process).
+        computed: config hash -> the record computed (or failed) in this invocation, so no config runs twice.
+        scratch: a temporary folder for artifacts downloaded from the store (removed at the end).
+        heartbeat: renews the heartbeat of the runs in flight.
+        signum: the signal that interrupted it, if any.
+    """
+
+    project: Project
+    opts: Options
+    tracker: Any
+    uri: str
+    hm_source: str
+    hm_id: str
+    commit: str
+    dirty: bool
+    versions: dict[str, str]
+    common_tags: dict[str, str]
+    scratch: Path
+    heartbeat: Any
+    computed: dict[str, RunRecord] = field(default_factory=dict)
+    signum: int | None = None
+
+
+class _Wait:
+    """Returned for an item another live process is computing (its claim), to be looked at again later."""
+
+
+WAIT = _Wait()
+
+
 def experiment_name(spec: Spec) -> str:
+    """The MLflow experiment of a spec's paper: ``hands/<paper>``."""
     return f"hands/{spec.paper.name}"
 
 
@@ -109,6 +205,7 @@ def resolve_hand_model(value: str | None) -> tuple[str, str]:
 
 
 def _model_id(source: str) -> str:
+    """The hand model's id (a hash of its arrays), or a hash of the file when the model layer is unavailable."""
     try:
         from hands.models import hand_model_id
 
@@ -120,6 +217,11 @@ def _model_id(source: str) -> str:
 
 
 def build_plan(project: Project, specs: list[Spec], opts: Options, hand_model_id: str) -> list[TablePlan]:
+    """Resolve every row x seed of ``specs`` to an :class:`Item` with its config and reuse key.
+
+    Raises:
+        HandsError: a bad ``--set``, ``--rows`` or ``--seeds`` value, or a paper whose source cannot be found.
+    """
     sets: dict[str, Any] = {}
     for item in opts.sets:
         try:
@@ -133,6 +235,7 @@ def build_plan(project: Project, specs: list[Spec], opts: Options, hand_model_id
     user_fp = data_fingerprint(opts.data) if opts.data else None
 
     plans = []
+    fingerprints: dict[str, Any] = {}
     for spec in specs:
         if opts.profile not in spec.profiles:
             raise SpecError(f"{spec.path}: profiles: no profile '{opts.profile}'")
@@ -148,23 +251,44 @@ def build_plan(project: Project, specs: list[Spec], opts: Options, hand_model_id
                 check_overrides(defaults, sets, spec.paper.open_sections)
             except OverrideError as exc:
                 raise HandsError(f"--set {exc.path}: {exc.message} (table {spec.table})") from None
+        if spec.paper.name not in fingerprints:
+            try:
+                fingerprints[spec.paper.name] = code_fingerprint(spec.paper.run_row)
+            except (OSError, SyntaxError) as exc:
+                raise HandsError(
+                    f"paper {spec.paper.name}: cannot read the source of {spec.paper.run_row} ({exc})"
+                ) from None
+        code = fingerprints[spec.paper.name]
         items = []
         for row in spec.rows:
             if row.published_only:
                 continue
             selected = rows_re is None or bool(rows_re.search(row.name))
             config = merge(merge(base, row.overrides), sets)
+            data_fp = synthetic_data_fingerprint(config.get("data", {}), code.generator_versions, user_fp)
             for seed in seeds:
-                data_fp = user_fp or f"synthetic-{stable_hash(config.get('data', {}))}"
+                identity = {"paper": spec.paper.name, "config": config, "seed": seed}
                 payload = {
-                    "paper": spec.paper.name,
+                    **identity,
                     "paper_version": spec.paper.version,
-                    "config": config,
-                    "seed": seed,
                     "data": data_fp,
                     "hand_model": hand_model_id,
+                    "code": code.digest,
                 }
-                items.append(Item(spec, row, seed, config, stable_hash(payload), data_fp, selected))
+                items.append(
+                    Item(
+                        spec,
+                        row,
+                        seed,
+                        config,
+                        stable_hash(payload),
+                        data_fp,
+                        selected,
+                        row_hash=stable_hash(identity),
+                        code_fp=code.digest,
+                        generators=dict(code.generator_versions),
+                    )
+                )
         if rows_re is not None and not any(i.selected for i in items) and len(specs) == 1:
             names = ", ".join(r.name for r in spec.rows)
             raise HandsError(f"--rows {opts.rows!r} matches no row of table {spec.table} (rows: {names})")
@@ -173,6 +297,7 @@ def build_plan(project: Project, specs: list[Spec], opts: Options, hand_model_id
 
 
 def _progress(console):
+    """The rich progress bar of a reproduction (table · row · seed, count, elapsed, ETA)."""
     from rich.progress import (
         BarColumn,
         MofNCompleteColumn,
@@ -197,13 +322,67 @@ def _progress(console):
 
 
 def _store_exists(uri: str) -> bool:
+    """Whether the store at ``uri`` exists (a tracking server is assumed to)."""
     if uri.startswith("sqlite:///"):
         return Path(uri.removeprefix("sqlite:///")).exists()
     return True
 
 
+def _check_writable(project: Project, uri: str) -> None:
+    """Refuse, in one line, a read-only project before anything runs (the store, data cache and tables)."""
+    folders = [project.tables, project.cache]
+    if uri.startswith("sqlite:///"):
+        folders.append(Path(uri.removeprefix("sqlite:///")).parent)
+    for folder in folders:
+        existing = folder
+        while not existing.exists() and existing.parent != existing:
+            existing = existing.parent
+        try:
+            fd, probe = tempfile.mkstemp(prefix=".hands-probe-", dir=existing)
+            os.close(fd)
+            os.unlink(probe)
+        except OSError as exc:
+            raise HandsError(
+                f"{existing}: cannot write ({exc.strerror}); `hands reproduce` keeps its runs, data cache and "
+                "tables in the project (or give --tracking-uri and HANDS_CACHE elsewhere)"
+            ) from None
+
+
+_SIGNAL: dict[str, int | None] = {"signum": None}
+
+
+@contextlib.contextmanager
+def _handle_signals() -> Iterator[None]:
+    """Turn SIGTERM (what ``timeout``, schedulers and ``kill`` send) and SIGINT into :class:`Interrupted`.
+
+    The first signal unwinds the run (rows in flight and the table's parent run are marked KILLED); further
+    signals while it unwinds are ignored, so the bookkeeping finishes. The previous handlers come back at the end.
+    """
+    _SIGNAL["signum"] = None
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum, _frame):
+        if _SIGNAL["signum"] is None:
+            _SIGNAL["signum"] = signum
+            raise Interrupted(signum)
+
+    previous = {sig: signal.signal(sig, handler) for sig in (signal.SIGTERM, signal.SIGINT)}
+    try:
+        yield
+    finally:
+        for sig, old in previous.items():
+            signal.signal(sig, old)
+
+
 def reproduce(project: Project, opts: Options, console=None) -> int:
-    """Run ``hands reproduce``; return the exit code (0 ok, 1 failed rows). Bad input raises HandsError."""
+    """Run ``hands reproduce``; return the exit code (0 ok, 1 failed rows).
+
+    Raises:
+        HandsError: bad input, a read-only project, a full disk or an unreachable store (one line).
+        Interrupted: Ctrl-C or SIGTERM, after the runs in flight are marked KILLED.
+    """
     from rich.console import Console
 
     console = console or Console(stderr=True)
@@ -223,70 +402,59 @@ def reproduce(project: Project, opts: Options, console=None) -> int:
     uri = project.tracking_uri(opts.tracking_uri)
 
     if opts.dry_run:
-        return _dry_run(plans, uri, project, opts, console)
+        return _dry_run(plans, uri, project, opts, hm_id, console)
 
-    from hands.harness.tracking import Tracker
+    from hands.harness.tracking import Heartbeat, Tracker, redact_uri, storage_error
 
-    tracker = Tracker(uri, project.artifact_root)
-    commit, dirty = git_state(project.root)
-    versions = package_versions()
-    common_tags = {
-        "hands.git_commit": commit,
-        "hands.git_dirty": str(dirty).lower(),
-        "hands.profile": opts.profile,
-        "hands.hand_model_id": hm_id,
-        "hands.versions": json.dumps(versions, sort_keys=True),
-    }
-    session: dict[str, RunRecord] = {}  # config hash -> computed record in this invocation
+    _check_writable(project, uri)
+    with _handle_signals():
+        try:
+            tracker = Tracker(uri, project.artifact_root)
+            tracker.mark_dead(dict.fromkeys(experiment_name(s) for s in specs))
+            commit, dirty = git_state(project.root)
+            versions = package_versions()
+            common_tags = {
+                "hands.git_commit": commit,
+                "hands.git_dirty": str(dirty).lower(),
+                "hands.profile": opts.profile,
+                "hands.hand_model_id": hm_id,
+                "hands.versions": json.dumps(versions, sort_keys=True),
+                **process_owner(),
+            }
+            with tempfile.TemporaryDirectory(prefix="hands-art-") as scratch:
+                heartbeat = Heartbeat(tracker)
+                session = Session(
+                    project, opts, tracker, uri, hm_source, hm_id, commit, dirty, versions, common_tags,
+                    Path(scratch), heartbeat,
+                )  # fmt: skip
+                try:
+                    return _reproduce_plans(session, plans, console)
+                finally:
+                    heartbeat.stop()
+        except KeyboardInterrupt:
+            raise Interrupted(_SIGNAL["signum"] or signal.SIGINT) from None
+        except HandsError:
+            raise
+        except Exception as exc:
+            err = storage_error(exc, redact_uri(uri))
+            if err is None:
+                raise
+            raise err from None
+
+
+def _reproduce_plans(s: Session, plans: list[TablePlan], console) -> int:
+    """Every table of the invocation, one after the other; the exit code (1 if a row failed)."""
     failed: list[str] = []
     total = sum(1 for p in plans for i in p.items if i.selected)
     progress = _progress(console)
     task = progress.add_task("reproduce", total=total, table="", row="", seed="")
-    done, t0 = 0, time.time()
+    counter = {"done": 0, "total": total, "t0": time.time()}
     with progress:
         for plan in plans:
-            spec = plan.spec
-            exp = experiment_name(spec)
-            started = time.time()
-            parent = tracker.create_run(
-                exp,
-                f"table {spec.table} · {opts.profile}",
-                {
-                    **common_tags,
-                    "hands.kind": "table",
-                    "hands.table": spec.table,
-                    "hands.paper": spec.paper.name,
-                    "hands.spec_hash": spec.hash,
-                    "hands.seeds": ",".join(map(str, plan.seeds)),
-                    "hands.command": opts.command,
-                    "hands.data": str(opts.data) if opts.data else "synthetic",
-                    "hands.rows_regex": opts.rows or "",
-                },
-            )
-            tracker.log_params(parent, {"profile": opts.profile, "seeds": len(plan.seeds), "spec": spec.path.name})
-            results = {r.name: RowResult(r) for r in spec.rows}
-            try:
-                for item in plan.items:
-                    if item.selected:
-                        progress.update(task, table=spec.table, row=item.row.name, seed=item.seed)
-                    record = _run_item(item, tracker, parent, exp, session, opts, project, hm_source, common_tags)
-                    if record is not None:
-                        results[item.row.name].runs.append(record)
-                        if record.status == "failed":
-                            failed.append(f"{spec.table}/{item.row.name} (seed {item.seed}): {record.error}")
-                    if item.selected:
-                        progress.advance(task)
-                        done += 1
-                        if not console.is_terminal:  # CI logs: one plain line per row x seed
-                            _log_line(console, done, total, item, record, time.time() - t0)
-            except KeyboardInterrupt:
-                tracker.terminate(parent, "KILLED")
-                raise
-            result = TableResult(spec, opts.profile, plan.seeds, [results[r.name] for r in spec.rows])
-            _finish_table(result, tracker, parent, project, opts, uri, started, commit, dirty, hm_id, versions)
+            result = _reproduce_table(s, plan, progress, task, counter, failed, console)
             status = "with failed rows" if result.failed_rows else "ok"
             console.print(
-                f"table {spec.table}: {project.tables / f'table-{spec.table}.md'} · "
+                f"table {plan.spec.table}: {s.project.tables / f'table-{plan.spec.table}.md'} · "
                 f"claims {result.score} hold · {status}"
             )
     if failed:
@@ -295,7 +463,85 @@ def reproduce(project: Project, opts: Options, console=None) -> int:
     return 0
 
 
-def _log_line(console, done: int, total: int, item: Item, record: RunRecord | None, elapsed: float) -> None:
+def _reproduce_table(s: Session, plan: TablePlan, progress, task, counter, failed: list[str], console) -> TableResult:
+    """One table: a parent run, its rows (computed, reused or waited for), the rendered table files.
+
+    Any exception ends the parent run (KILLED for Ctrl-C/SIGTERM, FAILED otherwise) before it propagates.
+    """
+    spec = plan.spec
+    exp = experiment_name(spec)
+    started = time.time()
+    parent = s.tracker.create_run(
+        exp,
+        f"table {spec.table} · {s.opts.profile}",
+        {
+            **s.common_tags,
+            "hands.kind": "table",
+            "hands.table": spec.table,
+            "hands.paper": spec.paper.name,
+            "hands.spec_hash": spec.hash,
+            "hands.seeds": ",".join(map(str, plan.seeds)),
+            "hands.command": s.opts.command,
+            "hands.data": str(s.opts.data) if s.opts.data else "synthetic",
+            "hands.rows_regex": s.opts.rows or "",
+            "hands.heartbeat": f"{time.time():.0f}",
+        },
+    )
+    s.heartbeat.runs.add(parent)
+    try:
+        s.tracker.log_params(parent, {"profile": s.opts.profile, "seeds": len(plan.seeds), "spec": spec.path.name})
+        results = {r.name: RowResult(r) for r in spec.rows}
+        records: dict[int, RunRecord | None] = {}
+
+        def done(index: int, item: Item, record: RunRecord | None) -> None:
+            records[index] = record
+            if record is not None and record.status == "failed":
+                failed.append(f"{spec.table}/{item.row.name} (seed {item.seed}): {record.error}")
+            if item.selected:
+                progress.advance(task)
+                counter["done"] += 1
+                if not console.is_terminal:  # CI logs: one plain line per row x seed
+                    _log_line(console, counter, item, record)
+
+        waiting: dict[int, Item] = {}
+        since = time.time()
+        for index, item in enumerate(plan.items):
+            if item.selected:
+                progress.update(task, table=spec.table, row=item.row.name, seed=item.seed)
+            outcome = _run_item(s, item, parent)
+            if outcome is WAIT:
+                waiting[index] = item
+            else:
+                done(index, item, outcome)
+        while waiting:  # rows other processes are computing: reuse them when they finish, take over if they die
+            for index, item in list(waiting.items()):
+                progress.update(task, table=spec.table, row=f"{item.row.name} (computed elsewhere)", seed=item.seed)
+                outcome = _look_again(s, item, parent, since)
+                if outcome is not WAIT:
+                    del waiting[index]
+                    done(index, item, outcome)
+            if waiting:
+                time.sleep(WAIT_POLL_S)
+        for index, item in enumerate(plan.items):
+            record = records.get(index)
+            if record is not None:
+                results[item.row.name].runs.append(record)
+        result = TableResult(spec, s.opts.profile, plan.seeds, [results[r.name] for r in spec.rows])
+        _finish_table(s, result, parent, started)
+        return result
+    except BaseException as exc:
+        status = "KILLED" if isinstance(exc, (KeyboardInterrupt, SystemExit)) else "FAILED"
+        with contextlib.suppress(Exception):
+            s.tracker.terminate(parent, status)
+        raise
+    finally:
+        s.heartbeat.runs.discard(parent)
+
+
+def _log_line(console, counter: dict[str, Any], item: Item, record: RunRecord | None) -> None:
+    """One plain progress line (for logs, when stderr is not a terminal)."""
+    done, total = counter["done"], counter["total"]
+    elapsed = time.time() - counter["t0"]
     what = "not run" if record is None else (record.origin if record.status == "finished" else record.status)
     eta = elapsed / done * (total - done)
     console.print(
@@ -306,71 +552,102 @@ def _log_line(console, done: int, total: int, item: Item, record: RunRecord | No
     )
 
 
-def _run_item(
-    item: Item,
-    tracker,
-    parent: str,
-    exp: str,
-    session: dict[str, RunRecord],
-    opts: Options,
-    project: Project,
-    hm_source: str,
-    common_tags: dict[str, str],
-) -> RunRecord | None:
-    spec = item.spec
-    tags = {
-        **common_tags,
+def _row_tags(s: Session, item: Item) -> dict[str, str]:
+    """The tags of a child run of ``item`` (reused or computed)."""
+    return {
+        **s.common_tags,
         "hands.kind": "row",
-        "hands.paper": spec.paper.name,
-        "hands.table": spec.table,
+        "hands.paper": item.spec.paper.name,
+        "hands.table": item.spec.table,
         "hands.row": item.row.name,
         "hands.seed": str(item.seed),
         "hands.config_hash": item.config_hash,
-        "hands.spec_hash": spec.hash,
+        "hands.row_hash": item.row_hash,
+        "hands.spec_hash": item.spec.hash,
         "hands.data_fingerprint": item.data_fp,
+        "hands.code_fingerprint": item.code_fp,
+        "hands.generator_versions": json.dumps(item.generators, sort_keys=True),
+        "hands.heartbeat": f"{time.time():.0f}",
     }
-    name = f"{item.row.name} · seed {item.seed}"
-    source: RunRecord | None = session.get(item.config_hash)
-    if source is None and (not opts.force or not item.selected):
-        found = tracker.find_reusable(exp, item.config_hash)
+
+
+def _run_item(s: Session, item: Item, parent: str) -> RunRecord | _Wait | None:
+    """Reuse, compute, or (another process computes it) :data:`WAIT` for one item; None if unselected and new."""
+    exp = experiment_name(item.spec)
+    source: RunRecord | None = s.computed.get(item.config_hash)
+    if source is None and (not s.opts.force or not item.selected):
+        found = s.tracker.find_reusable(exp, item.config_hash)
         if found is not None:
-            source = _record_from_run(found, tracker, item.seed)
+            source = _record_from_run(found, s.tracker, item.seed, s.scratch)
     if source is not None and source.status == "finished":
-        run_id = tracker.create_run(
-            exp,
-            name,
-            {
-                **tags,
-                "hands.origin": "reused",
-                "hands.reused_from": source.source_run_id,
-                "hands.complete": "true",
-            },
-            parent=parent,
-        )
-        tracker.log_params(run_id, flatten(item.config))
-        tracker.log_metrics(run_id, source.metrics)
-        tracker.terminate(run_id, "FINISHED")
-        return RunRecord(
-            seed=item.seed,
-            run_id=run_id,
-            status="finished",
-            metrics=dict(source.metrics),
-            origin="reused",
-            source_run_id=source.source_run_id,
-            config_hash=item.config_hash,
-            curves=source.curves,
-            images=source.images,
-        )
+        return _reuse(s, item, parent, source)
     if not item.selected:
         return None
     if source is not None:  # failed earlier in this invocation: do not train the same config twice
         return RunRecord(seed=item.seed, status="failed", error=source.error, config_hash=item.config_hash)
-    record = _compute(item, tracker, parent, exp, tags, name, project, opts, hm_source)
-    session[item.config_hash] = record
+    tags = {**_row_tags(s, item), "hands.origin": "computed"}
+    run_id = s.tracker.claim(exp, f"{item.row.name} · seed {item.seed}", tags, parent, item.config_hash)
+    if run_id is None:
+        return WAIT
+    record = _compute(s, item, parent, run_id)
+    s.computed[item.config_hash] = record
     return record
 
 
+def _look_again(s: Session, item: Item, parent: str, since: float) -> RunRecord | _Wait | None:
+    """An item another process claimed: reuse its result, share its failure, keep waiting, or take it over."""
+    exp = experiment_name(item.spec)
+    found = s.tracker.find_reusable(exp, item.config_hash)
+    if found is not None:
+        return _reuse(s, item, parent, _record_from_run(found, s.tracker, item.seed, s.scratch))
+    if s.tracker.claims(exp, item.config_hash):
+        return WAIT
+    latest = s.tracker.latest_computed(exp, "hands.config_hash", item.config_hash)
+    if latest is not None and latest.info.status == "FAILED" and latest.info.start_time >= since * 1000 - 5000:
+        tags = latest.data.tags
+        error = f"{tags.get('hands.error', 'failed')} (in process {tags.get('hands.pid')} on {tags.get('hands.host')})"
+        return RunRecord(seed=item.seed, status="failed", error=error, config_hash=item.config_hash)
+    if latest is not None and owner_alive(latest.data.tags) is False:
+        s.tracker.mark_dead([exp])  # the claimant died: its run becomes KILLED, and this process takes over
+    return _run_item(s, item, parent)
+
+
+def _reuse(s: Session, item: Item, parent: str, source: RunRecord) -> RunRecord:
+    """A reused child run of ``parent`` that copies ``source``'s metrics (and names the run, commit and date)."""
+    exp = experiment_name(item.spec)
+    run_id = s.tracker.create_run(
+        exp,
+        f"{item.row.name} · seed {item.seed}",
+        {
+            **_row_tags(s, item),
+            "hands.origin": "reused",
+            "hands.reused_from": source.source_run_id,
+            "hands.source_commit": source.computed_commit,
+            "hands.source_started": source.computed_at,
+            "hands.complete": "true",
+        },
+        parent=parent,
+    )
+    s.tracker.log_params(run_id, flatten(item.config))
+    s.tracker.log_metrics(run_id, source.metrics)
+    s.tracker.terminate(run_id, "FINISHED")
+    return RunRecord(
+        seed=item.seed,
+        run_id=run_id,
+        status="finished",
+        metrics=dict(source.metrics),
+        origin="reused",
+        source_run_id=source.source_run_id,
+        config_hash=item.config_hash,
+        curves=source.curves,
+        images=source.images,
+        computed_commit=source.computed_commit,
+        computed_at=source.computed_at,
+    )
+
+
 def _seed_everything(seed: int) -> None:
+    """Seed python's, numpy's and torch's global generators with ``seed``."""
     import random
 
     import numpy as np
@@ -381,83 +658,117 @@ def _seed_everything(seed: int) -> None:
     torch.manual_seed(seed)
 
 
-def _compute(item, tracker, parent, exp, tags, name, project, opts, hm_source) -> RunRecord:
-    spec = item.spec
-    run_id = tracker.create_run(exp, name, {**tags, "hands.origin": "computed"}, parent=parent)
-    tracker.log_params(run_id, flatten(item.config))
-    record = RunRecord(seed=item.seed, run_id=run_id, source_run_id=run_id, config_hash=item.config_hash)
-    with tempfile.TemporaryDirectory(prefix="hands-row-") as tmp:
-        ctx = RowContext(
-            seed=item.seed,
-            profile=opts.profile,
-            table=spec.table,
-            row=item.row.name,
-            run_id=run_id,
-            tracking_uri=tracker.uri,
-            experiment=exp,
-            data_dir=Path(opts.data).resolve() if opts.data else None,
-            hand_model=hm_source,
-            cache_dir=project.cache,
-            work_dir=Path(tmp),
-            trainer_overrides=dict(item.config.get("trainer", {}) or {}),
-        )
-        started = time.time()
-        saved_uri = os.environ.get("MLFLOW_TRACKING_URI")  # Lightning's MLFlowLogger sets it process-wide
-        try:
-            run_row = spec.paper.load_run_row()
-            _seed_everything(item.seed)
-            with quiet_training():
-                metrics = run_row(item.config, ctx)
-            metrics = _check_metrics(metrics, spec)
-        except (KeyboardInterrupt, SystemExit):
-            tracker.set_tags(run_id, {"hands.error": "interrupted"})
-            tracker.terminate(run_id, "KILLED")
-            raise KeyboardInterrupt from None
-        except HandsError as exc:  # bad user input (a corrupt --data file, a wrong model file): stop, one line
-            tracker.set_tags(run_id, {"hands.error": str(exc)[:500]})
-            tracker.terminate(run_id, "FAILED")
-            tracker.terminate(parent, "FAILED")
-            raise
-        except Exception as exc:  # a failing row must not stop the table
-            reason = _reason(exc)
-            (Path(tmp) / "error.txt").write_text(traceback.format_exc())
-            tracker.log_artifact(run_id, Path(tmp) / "error.txt")
-            tracker.set_tags(run_id, {"hands.error": reason})
-            tracker.terminate(run_id, "FAILED")
-            record.status, record.error = "failed", reason
-            return record
-        finally:
-            import gc
+def _compute(s: Session, item: Item, parent: str, run_id: str) -> RunRecord:
+    """Train and evaluate one item in its (claimed) child run ``run_id``; a failing row becomes a FAILED record.
 
-            gc.collect()  # Lightning's trainer/module cycles hold the row's data (GBs in the full profile)
-            if saved_uri is None:
-                os.environ.pop("MLFLOW_TRACKING_URI", None)
-            else:
-                os.environ["MLFLOW_TRACKING_URI"] = saved_uri
-        metrics = {**metrics, "wall_time_s": time.time() - started}
-        tracker.log_metrics(run_id, metrics)
-        if (Path(tmp) / "artifacts").exists():
-            for path in sorted((Path(tmp) / "artifacts").iterdir()):
-                if path.is_dir():
-                    tracker.client.log_artifacts(run_id, str(path), path.name)
+    Raises:
+        HandsError: bad user input inside the row, or the machine cannot store results (full disk, read-only).
+        Interrupted: Ctrl-C or SIGTERM (the run is marked KILLED first).
+    """
+    from hands.harness.tracking import storage_error
+
+    spec, tracker = item.spec, s.tracker
+    s.heartbeat.runs.add(run_id)
+    tracker.log_params(run_id, flatten(item.config))
+    when = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
+    record = RunRecord(
+        seed=item.seed,
+        run_id=run_id,
+        source_run_id=run_id,
+        config_hash=item.config_hash,
+        computed_commit=_commit_label(s.commit, s.dirty),
+        computed_at=when,
+    )
+    try:
+        with tempfile.TemporaryDirectory(prefix="hands-row-") as tmp:
+            ctx = RowContext(
+                seed=item.seed,
+                profile=s.opts.profile,
+                table=spec.table,
+                row=item.row.name,
+                run_id=run_id,
+                tracking_uri=tracker.uri,
+                experiment=experiment_name(spec),
+                data_dir=Path(s.opts.data).resolve() if s.opts.data else None,
+                hand_model=s.hm_source,
+                cache_dir=s.project.cache,
+                work_dir=Path(tmp),
+                trainer_overrides=dict(item.config.get("trainer", {}) or {}),
+            )
+            started = time.time()
+            saved_uri = os.environ.get("MLFLOW_TRACKING_URI")  # Lightning's MLFlowLogger sets it process-wide
+            try:
+                run_row = spec.paper.load_run_row()
+                _seed_everything(item.seed)
+                with quiet_training():
+                    metrics = run_row(item.config, ctx)
+                metrics = _check_metrics(metrics, spec)
+            except (KeyboardInterrupt, SystemExit):  # Lightning turns Ctrl-C into SystemExit(1)
+                with contextlib.suppress(Exception):
+                    tracker.set_tags(run_id, {"hands.error": "interrupted", "hands.claim": "done"})
+                    tracker.terminate(run_id, "KILLED")
+                raise Interrupted(_SIGNAL["signum"] or signal.SIGINT) from None
+            except HandsError as exc:  # bad user input (a corrupt --data file, a wrong model file): stop, one line
+                tracker.set_tags(run_id, {"hands.error": str(exc)[:500], "hands.claim": "done"})
+                tracker.terminate(run_id, "FAILED")
+                raise
+            except Exception as exc:  # a failing row must not stop the table; a full disk stops everything
+                fatal = storage_error(exc, str(s.project.root))
+                reason = _reason(exc)
+                with contextlib.suppress(Exception) if fatal else contextlib.nullcontext():
+                    (Path(tmp) / "error.txt").write_text(traceback.format_exc())
+                    tracker.log_artifact(run_id, Path(tmp) / "error.txt")
+                    tracker.set_tags(run_id, {"hands.error": reason, "hands.claim": "done"})
+                    tracker.terminate(run_id, "FAILED")
+                if fatal is not None:
+                    raise fatal from None
+                record.status, record.error = "failed", reason
+                return record
+            finally:
+                import gc
+
+                gc.collect()  # Lightning's trainer/module cycles hold the row's data (GBs in the full profile)
+                if saved_uri is None:
+                    os.environ.pop("MLFLOW_TRACKING_URI", None)
                 else:
-                    tracker.log_artifact(run_id, path)
-        # keep local copies of images for this invocation's figures
-        keep = project.state / "images" / run_id
-        for img_name, img_path in ctx.images.items():
-            keep.mkdir(parents=True, exist_ok=True)
-            dst = keep / img_name
-            dst.write_bytes(Path(img_path).read_bytes())
-            record.images[img_name] = str(dst)
-        tracker.set_tags(run_id, {"hands.complete": "true"})
-        tracker.terminate(run_id, "FINISHED")
+                    os.environ["MLFLOW_TRACKING_URI"] = saved_uri
+            metrics = {**metrics, "wall_time_s": time.time() - started}
+            tracker.log_metrics(run_id, metrics)
+            if (Path(tmp) / "artifacts").exists():
+                for path in sorted((Path(tmp) / "artifacts").iterdir()):
+                    if path.is_dir():
+                        tracker.client.log_artifacts(run_id, str(path), path.name)
+                    else:
+                        tracker.log_artifact(run_id, path)
+            # keep local copies of images for this invocation's figures
+            keep = s.project.state / "images" / run_id
+            for img_name, img_path in ctx.images.items():
+                keep.mkdir(parents=True, exist_ok=True)
+                dst = keep / img_name
+                dst.write_bytes(Path(img_path).read_bytes())
+                record.images[img_name] = str(dst)
+            tracker.set_tags(run_id, {"hands.complete": "true", "hands.claim": "done"})
+            tracker.terminate(run_id, "FINISHED")
+    except BaseException as exc:
+        if not isinstance(exc, (KeyboardInterrupt, SystemExit, HandsError)):  # storing the result failed
+            with contextlib.suppress(Exception):
+                tracker.terminate(run_id, "FAILED")
+        raise
+    finally:
+        s.heartbeat.runs.discard(run_id)
     record.status = "finished"
     record.metrics = metrics
     record.curves = dict(ctx.curves)
     return record
 
 
+def _commit_label(commit: str, dirty: bool) -> str:
+    """``<sha>`` or ``<sha> (dirty)``."""
+    return f"{commit}{' (dirty)' if dirty else ''}"
+
+
 def _check_metrics(metrics: Any, spec: Spec) -> dict[str, float]:
+    """``run_row``'s result as ``metric -> float``; every column's metric must be there and finite."""
     if not isinstance(metrics, dict):
         raise TypeError(f"run_row returned {type(metrics).__name__}, expected a dict of metric -> number")
     out = {}
@@ -475,51 +786,74 @@ def _check_metrics(metrics: Any, spec: Spec) -> dict[str, float]:
 
 
 def _reason(exc: BaseException) -> str:
+    """``<ExceptionClass>: <first line of its message>`` (at most 500 characters), a failed row's reason."""
     lines = str(exc).strip().splitlines()
     text = f"{exc.__class__.__name__}: {lines[0]}" if lines else exc.__class__.__name__
     return text[:500]
 
 
-def _record_from_run(run, tracker, seed: int) -> RunRecord:
-    complete = run.data.tags.get("hands.complete") == "true"
+def _record_from_run(run, tracker, seed: int, scratch: Path) -> RunRecord:
+    """A :class:`RunRecord` of a stored run; curves are read and images downloaded into ``scratch``."""
+    tags = run.data.tags
+    complete = tags.get("hands.complete") == "true"
     status = "finished" if complete and run.info.status == "FINISHED" else "failed"
     if run.info.status in ("RUNNING", "KILLED", "SCHEDULED") and not complete:
         status = "pending"
-    origin = run.data.tags.get("hands.origin", "computed")
-    source_id = run.data.tags.get("hands.reused_from", run.info.run_id) if origin == "reused" else run.info.run_id
+    origin = tags.get("hands.origin", "computed")
+    source_id = tags.get("hands.reused_from", run.info.run_id) if origin == "reused" else run.info.run_id
+    if origin == "reused":
+        commit, when = tags.get("hands.source_commit", ""), tags.get("hands.source_started", "")
+    else:
+        commit = _commit_label(tags.get("hands.git_commit", "unknown"), tags.get("hands.git_dirty") == "true")
+        when = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime(run.info.start_time / 1000))
     record = RunRecord(
         seed=seed,
         run_id=run.info.run_id,
         status=status,
-        error=run.data.tags.get("hands.error", ""),
+        error=tags.get("hands.error", ""),
         metrics=dict(run.data.metrics),
         origin=origin,
         source_run_id=source_id,
-        config_hash=run.data.tags.get("hands.config_hash", ""),
+        config_hash=tags.get("hands.config_hash", ""),
+        computed_commit=commit,
+        computed_at=when,
     )
     if status == "finished":
-        tmp = Path(tempfile.mkdtemp(prefix="hands-art-"))
-        curves_dir = tracker.download(source_id, "curves", tmp)
+        folder = scratch / source_id
+        curves_dir = tracker.download(source_id, "curves", folder)
         if curves_dir is not None and curves_dir.is_dir():
             for f in sorted(curves_dir.glob("*.json")):
                 record.curves[f.stem] = json.loads(f.read_text())
-        images_dir = tracker.download(source_id, "images", tmp)
+        images_dir = tracker.download(source_id, "images", folder)
         if images_dir is not None and images_dir.is_dir():
             for f in sorted(images_dir.iterdir()):
                 record.images[f.name] = str(f)
     return record
 
 
-def _provenance(result, opts, uri, parent, started, ended, commit, dirty, hm_id, versions) -> dict[str, Any]:
+def _provenance(
+    result: TableResult,
+    *,
+    command: str,
+    commit: str,
+    data: Path | None,
+    hand_model: str,
+    uri: str,
+    parent: str,
+    started: float,
+    ended: float,
+    versions: dict[str, str],
+) -> dict[str, Any]:
+    """The provenance section of a table: how, where and from which runs (and commits) it was made."""
     from hands.harness.tracking import redact_uri
 
     return {
-        "command": opts.command,
-        "commit": f"{commit}{' (dirty)' if dirty else ''}",
+        "command": command,
+        "commit": commit,
         "profile": result.profile,
         "seeds": result.seeds,
-        "data": str(opts.data) if opts.data else "synthetic (embedded generator)",
-        "hand_model": hm_id,
+        "data": str(data) if data else "synthetic (embedded generator)",
+        "hand_model": hand_model,
         "tracking_uri": redact_uri(uri),
         "parent_run_id": parent,
         "wall_time_s": round(ended - started, 1),
@@ -532,6 +866,8 @@ def _provenance(result, opts, uri, parent, started, ended, commit, dirty, hm_id,
                 "run_id": r.run_id,
                 "origin": r.origin,
                 "source_run_id": r.source_run_id,
+                "computed_commit": r.computed_commit,
+                "computed_at": r.computed_at,
             }
             for rr in result.rows
             for r in rr.runs
@@ -550,9 +886,22 @@ def _render(result: TableResult, project: Project, provenance: dict[str, Any]) -
     return [*write_table(result, project.tables), *(p for _, p in figures)]
 
 
-def _finish_table(result, tracker, parent, project, opts, uri, started, commit, dirty, hm_id, versions) -> None:
-    prov = _provenance(result, opts, uri, parent, started, time.time(), commit, dirty, hm_id, versions)
-    for path in _render(result, project, prov):
+def _finish_table(s: Session, result: TableResult, parent: str, started: float) -> None:
+    """Render the table, log its files and claim score to the parent run, and end the parent FINISHED."""
+    prov = _provenance(
+        result,
+        command=s.opts.command,
+        commit=_commit_label(s.commit, s.dirty),
+        data=s.opts.data,
+        hand_model=s.hm_id,
+        uri=s.uri,
+        parent=parent,
+        started=started,
+        ended=time.time(),
+        versions=s.versions,
+    )
+    tracker = s.tracker
+    for path in _render(result, s.project, prov):
         tracker.log_artifact(parent, path, "table")
     tracker.log_metrics(
         parent,
@@ -572,7 +921,8 @@ def _finish_table(result, tracker, parent, project, opts, uri, started, commit, 
     tracker.terminate(parent, "FINISHED")
 
 
-def _dry_run(plans: list[TablePlan], uri: str, project: Project, opts: Options, console) -> int:
+def _dry_run(plans: list[TablePlan], uri: str, project: Project, opts: Options, hm_id: str, console) -> int:
+    """``--dry-run``: print each row x seed with what would happen and why; run and write nothing."""
     from rich.table import Table
 
     tracker = None
@@ -580,36 +930,70 @@ def _dry_run(plans: list[TablePlan], uri: str, project: Project, opts: Options, 
         from hands.harness.tracking import Tracker
 
         tracker = Tracker(uri, project.artifact_root)
-    seen: set[str] = set()
-    n_compute = n_reuse = 0
+    planned: set[str] = set()
+    counts = {"compute": 0, "reuse": 0, "wait": 0}
     for plan in plans:
-        exp = experiment_name(plan.spec)
         table = Table(title=f"table {plan.spec.table} · profile {opts.profile} · seeds {len(plan.seeds)}")
         for col in ("row", "seed", "config hash", "action"):
             table.add_column(col)
         for item in plan.items:
-            lookup = tracker is not None and (not opts.force or not item.selected)
-            found = tracker.find_reusable(exp, item.config_hash) if lookup and item.config_hash not in seen else None
-            if item.config_hash in seen:
-                action = "reuse (computed earlier in this run)"
-            elif found is not None:
-                action = f"reuse run {found.info.run_id}"
-            elif item.selected:
-                action = "compute" + (" (--force)" if opts.force else "")
-            else:
-                action = "skip (not selected by --rows, no earlier run)"
-            if action.startswith("reuse"):
-                n_reuse += 1
-            elif action.startswith("compute"):
-                n_compute += 1
-                seen.add(item.config_hash)
+            action = _explain(tracker, item, opts, hm_id, planned)
+            kind = action.split(" ", 1)[0].rstrip(":")
+            if kind in counts:
+                counts[kind] += 1
+            if kind in ("compute", "wait"):
+                planned.add(item.config_hash)
             table.add_row(item.row.name, str(item.seed), item.config_hash, action)
         for row in plan.spec.rows:
             if row.published_only:
                 table.add_row(row.name, "-", "-", "published number only (not re-implemented)")
         console.print(table)
-    console.print(f"dry run: {n_compute} to compute, {n_reuse} to reuse · store {uri}")
+    waits = f", {counts['wait']} computed by another process" if counts["wait"] else ""
+    console.print(f"dry run: {counts['compute']} to compute, {counts['reuse']} to reuse{waits} · store {uri}")
     return 0
+
+
+def _explain(tracker, item: Item, opts: Options, hm_id: str, planned: set[str]) -> str:
+    """What ``hands reproduce`` would do with one item, and why (one phrase, starting with the action)."""
+    if item.config_hash in planned:
+        return "reuse: computed earlier in this run"
+    exp = experiment_name(item.spec)
+    if tracker is not None and (not opts.force or not item.selected):
+        found = tracker.find_reusable(exp, item.config_hash)
+        if found is not None:
+            tags = found.data.tags
+            commit = _commit_label(tags.get("hands.git_commit", "unknown"), tags.get("hands.git_dirty") == "true")
+            when = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime(found.info.start_time / 1000))
+            return f"reuse run {found.info.run_id} (computed at commit {commit} on {when})"
+    if not item.selected:
+        return "skip (not selected by --rows, no earlier run)"
+    if opts.force:
+        return "compute: --force"
+    if tracker is None:
+        return "compute: no earlier run (no store yet)"
+    claims = tracker.claims(exp, item.config_hash)
+    if claims:
+        tags = claims[0].data.tags
+        return f"wait: run {claims[0].info.run_id} is being computed by pid {tags['hands.pid']} on {tags['hands.host']}"
+    same = tracker.latest_computed(exp, "hands.config_hash", item.config_hash)
+    if same is not None:
+        why = same.data.tags.get("hands.error", "") or "incomplete"
+        return f"compute: run {same.info.run_id} of the same key {same.info.status.lower()} ({why})"
+    earlier = tracker.find_reusable_row(exp, item.row_hash)
+    if earlier is None:
+        return "compute: no earlier run"
+    tags = earlier.data.tags
+    changed = [
+        what
+        for what, key, now in (
+            ("code", "hands.code_fingerprint", item.code_fp),
+            ("data", "hands.data_fingerprint", item.data_fp),
+            ("hand model", "hands.hand_model_id", hm_id),
+        )
+        if tags.get(key) != now
+    ] or ["paper version"]
+    commit = _commit_label(tags.get("hands.git_commit", "unknown"), tags.get("hands.git_dirty") == "true")
+    return f"compute: {' and '.join(changed)} changed since run {earlier.info.run_id} (commit {commit})"
 
 
 def render_from_store(project: Project, tables: Iterable[str], tracking_uri: str | None, console=None) -> int:
@@ -625,43 +1009,41 @@ def render_from_store(project: Project, tables: Iterable[str], tracking_uri: str
         raise HandsError(f"tracking URI {uri}: no MLflow store yet; run `hands reproduce` first")
     tracker = Tracker(uri, project.artifact_root)
     missing = []
-    for spec in specs:
-        exp = experiment_name(spec)
-        parent = tracker.latest_parent(exp, spec.table)
-        if parent is None:
-            missing.append(spec.table)
-            continue
-        tags = parent.data.tags
-        seeds = [int(s) for s in tags.get("hands.seeds", "0").split(",") if s != ""]
-        results = {r.name: RowResult(r) for r in spec.rows}
-        for child in sorted(tracker.children(exp, parent.info.run_id), key=lambda r: r.info.start_time):
-            row = child.data.tags.get("hands.row")
-            if row in results:
-                rec = _record_from_run(child, tracker, int(child.data.tags.get("hands.seed", 0)))
-                results[row].runs.append(rec)
-        result = TableResult(spec, tags.get("hands.profile", "?"), seeds, [results[r.name] for r in spec.rows])
-        end = parent.info.end_time or parent.info.start_time
-        opts = Options(tables=[spec.table], profile=result.profile, command=tags.get("hands.command", ""))
-        opts.data = None if tags.get("hands.data", "synthetic") == "synthetic" else Path(tags["hands.data"])
-        commit, dirty = tags.get("hands.git_commit", "unknown"), tags.get("hands.git_dirty") == "true"
-        versions = json.loads(tags.get("hands.versions", "{}"))
-        started = parent.info.start_time / 1000
-        prov = _provenance(
-            result,
-            opts,
-            uri,
-            parent.info.run_id,
-            started,
-            end / 1000,
-            commit,
-            dirty,
-            tags.get("hands.hand_model_id", "?"),
-            versions,
-        )  # wall time of the original reproduction, not of this re-render
-        _render(result, project, prov)
-        console.print(
-            f"table {spec.table}: re-rendered {project.tables / f'table-{spec.table}.md'} from {parent.info.run_id}"
-        )
+    with tempfile.TemporaryDirectory(prefix="hands-art-") as scratch:
+        for spec in specs:
+            exp = experiment_name(spec)
+            parent = tracker.latest_parent(exp, spec.table)
+            if parent is None:
+                missing.append(spec.table)
+                continue
+            tags = parent.data.tags
+            seeds = [int(x) for x in tags.get("hands.seeds", "0").split(",") if x != ""]
+            results = {r.name: RowResult(r) for r in spec.rows}
+            for child in sorted(tracker.children(exp, parent.info.run_id), key=lambda r: r.info.start_time):
+                row = child.data.tags.get("hands.row")
+                if row in results:
+                    seed = int(child.data.tags.get("hands.seed", 0))
+                    results[row].runs.append(_record_from_run(child, tracker, seed, Path(scratch)))
+            profile = tags.get("hands.profile", "?")
+            result = TableResult(spec, profile, seeds, [results[r.name] for r in spec.rows])
+            end = parent.info.end_time or parent.info.start_time
+            data = None if tags.get("hands.data", "synthetic") == "synthetic" else Path(tags["hands.data"])
+            prov = _provenance(
+                result,
+                command=tags.get("hands.command", ""),
+                commit=_commit_label(tags.get("hands.git_commit", "unknown"), tags.get("hands.git_dirty") == "true"),
+                data=data,
+                hand_model=tags.get("hands.hand_model_id", "?"),
+                uri=uri,
+                parent=parent.info.run_id,
+                started=parent.info.start_time / 1000,
+                ended=end / 1000,  # wall time of the original reproduction, not of this re-render
+                versions=json.loads(tags.get("hands.versions", "{}")),
+            )
+            _render(result, project, prov)
+            console.print(
+                f"table {spec.table}: re-rendered {project.tables / f'table-{spec.table}.md'} from {parent.info.run_id}"
+            )
     if missing:
         raise HandsError(f"no reproduction of table(s) {', '.join(missing)} in {uri}; run `hands reproduce` first")
     return 0

@@ -126,6 +126,11 @@ def render_markdown(result: TableResult) -> str:
             lines.append(
                 f"  - {_md_escape(entry['row'])} · {entry['seed']} · `{entry['run_id']}` · {entry['origin']}"
                 + (f" (from `{entry['source_run_id']}`)" if entry["origin"] == "reused" else "")
+                + (
+                    f" · computed at `{entry['computed_commit']}` on {entry['computed_at']}"
+                    if entry.get("computed_at")
+                    else ""
+                )
             )
     return "\n".join(lines) + "\n"
 
