@@ -9,6 +9,7 @@ that need them, so ``hands --help`` and ``hands list`` answer at once.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import shlex
 import sys
 from pathlib import Path
@@ -180,7 +181,47 @@ def cmd_validate(args) -> int:
     return 0
 
 
+# The MLflow server's guard: the first process of the server's own process group. It dies with `hands ui` (Linux:
+# PR_SET_PDEATHSIG; elsewhere: it polls its parent) and then kills the whole group, so that no server is left
+# behind even after `kill -9` of `hands ui`. argv: the pid of `hands ui`, then the server's command.
+_UI_GUARD = """
+import ctypes, os, signal, subprocess, sys, threading, time
+parent, cmd = int(sys.argv[1]), sys.argv[2:]
+def stop(*_):
+    os.killpg(0, signal.SIGKILL)
+signal.signal(signal.SIGTERM, stop)
+try:
+    ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGTERM))  # PR_SET_PDEATHSIG
+except Exception:
+    pass
+def watch():
+    while os.getppid() == parent:
+        time.sleep(0.5)
+    stop()
+threading.Thread(target=watch, daemon=True).start()
+sys.exit(subprocess.call(cmd))
+"""
+
+
+def _port_free(port: int) -> bool:
+    """Whether 127.0.0.1:``port`` can be bound (as the server binds it, with SO_REUSEADDR)."""
+    import socket
+
+    with socket.socket() as sock:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            sock.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+    return True
+
+
 def cmd_ui(args) -> int:
+    """``hands ui``: the MLflow UI on the project's store, bound to 127.0.0.1, until Ctrl-C or SIGTERM.
+
+    The server runs in its own process group under a guard (see ``_UI_GUARD``); stopping ``hands ui`` kills the
+    group within ~1 s, and a killed ``hands ui`` takes the server with it. A port in use is one line, exit 2.
+    """
     import os
     import signal
     import subprocess
@@ -189,15 +230,22 @@ def cmd_ui(args) -> int:
 
     project = find_project(args.root)
     uri = project.tracking_uri(args.tracking_uri)
+    if not 0 < args.port < 65536:
+        raise HandsError(f"--port {args.port}: expected a port number between 1 and 65535")
+    if not _port_free(args.port):
+        raise HandsError(
+            f"--port {args.port}: 127.0.0.1:{args.port} is already in use (another `hands ui` or MLflow server?); "
+            "choose another port"
+        )
     cmd = [sys.executable, "-m", "mlflow", "ui", "--backend-store-uri", uri, "--host", "127.0.0.1"]
-    cmd += ["--port", str(args.port)]
+    cmd += ["--port", str(args.port), "--workers", "1"]
     if uri.startswith("sqlite:"):
-        Path(uri.removeprefix("sqlite:///")).parent.mkdir(parents=True, exist_ok=True)
-        project.artifact_root.mkdir(parents=True, exist_ok=True)
+        from hands.harness.tracking import Tracker
+
+        Tracker(uri, project.artifact_root)  # create (under the lock) or repair the store before the server reads it
         cmd += ["--default-artifact-root", project.artifact_root.resolve().as_uri()]
     print(f"MLflow UI for {uri} at http://127.0.0.1:{args.port}  (Ctrl-C to stop)", flush=True)
-    # the server runs in its own process group (it starts workers of its own), stopped as a whole on Ctrl-C or SIGTERM
-    proc = subprocess.Popen(cmd, start_new_session=True)
+    proc = subprocess.Popen([sys.executable, "-c", _UI_GUARD, str(os.getpid()), *cmd], start_new_session=True)
 
     def _stop(*_):
         raise KeyboardInterrupt
@@ -206,7 +254,9 @@ def cmd_ui(args) -> int:
     try:
         return proc.wait()
     except KeyboardInterrupt:
-        for sig, wait in ((signal.SIGTERM, 15), (signal.SIGKILL, 5)):
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        for sig, wait in ((signal.SIGTERM, 1.0), (signal.SIGKILL, 5.0)):
             try:
                 os.killpg(proc.pid, sig)
                 proc.wait(timeout=wait)
@@ -215,7 +265,11 @@ def cmd_ui(args) -> int:
                 break
             except subprocess.TimeoutExpired:
                 continue
-        return 0
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)  # the guard is gone; nothing of its group may outlive it
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(0)  # tearing down the interpreter (mlflow is imported) takes seconds on a loaded machine
 
 
 def cmd_model(args) -> int:
