@@ -933,9 +933,8 @@ def _dry_run(plans: list[TablePlan], uri: str, project: Project, opts: Options, 
     planned: set[str] = set()
     counts = {"compute": 0, "reuse": 0, "wait": 0}
     for plan in plans:
-        table = Table(title=f"table {plan.spec.table} · profile {opts.profile} · seeds {len(plan.seeds)}")
-        for col in ("row", "seed", "config hash", "action"):
-            table.add_column(col)
+        title = f"table {plan.spec.table} · profile {opts.profile} · seeds {len(plan.seeds)}"
+        lines = []
         for item in plan.items:
             action = _explain(tracker, item, opts, hm_id, planned)
             kind = action.split(" ", 1)[0].rstrip(":")
@@ -943,13 +942,27 @@ def _dry_run(plans: list[TablePlan], uri: str, project: Project, opts: Options, 
                 counts[kind] += 1
             if kind in ("compute", "wait"):
                 planned.add(item.config_hash)
-            table.add_row(item.row.name, str(item.seed), item.config_hash, action)
+            lines.append((item.row.name, str(item.seed), item.config_hash, action))
         for row in plan.spec.rows:
             if row.published_only:
-                table.add_row(row.name, "-", "-", "published number only (not re-implemented)")
-        console.print(table)
+                lines.append((row.name, "-", "-", "published number only (not re-implemented)"))
+        if console.is_terminal:
+            table = Table(title=title)
+            for col in ("row", "seed", "config hash", "action"):
+                table.add_column(col)
+            for line in lines:
+                table.add_row(*line)
+            console.print(table)
+        else:  # a log or a pipe: one unwrapped line per row x seed
+            console.print(title, highlight=False, soft_wrap=True)
+            for name, seed, key, action in lines:
+                console.print(f"  {name} · seed {seed} · {key}: {action}", highlight=False, soft_wrap=True)
     waits = f", {counts['wait']} computed by another process" if counts["wait"] else ""
-    console.print(f"dry run: {counts['compute']} to compute, {counts['reuse']} to reuse{waits} · store {uri}")
+    console.print(
+        f"dry run: {counts['compute']} to compute, {counts['reuse']} to reuse{waits} · store {uri}",
+        highlight=False,
+        soft_wrap=True,
+    )
     return 0
 
 
