@@ -71,8 +71,10 @@ STORAGE_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EROFS
 
 def _quiet() -> None:
     """Keep MLflow's, alembic's and urllib3's info logging off the user's terminal."""
-    for name in ("mlflow", "mlflow.store.db.utils", "alembic", "alembic.runtime.migration", "urllib3"):
+    for name in ("mlflow", "alembic", "alembic.runtime.migration", "urllib3"):
         logging.getLogger(name).setLevel(logging.WARNING)
+    # it logs every database error with a traceback before raising it; the harness reports it in one line
+    logging.getLogger("mlflow.store.db.utils").setLevel(logging.CRITICAL)
 
 
 class Tracker:
