@@ -73,64 +73,55 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def test_ui_serves_the_project_store(toy_project):
-    port = _free_port()
+def _start_ui(project, port):
     proc = subprocess.Popen(
-        [sys.executable, "-m", "hands", "ui", "--port", str(port), "--root", str(toy_project)],
+        [sys.executable, "-m", "hands", "ui", "--port", str(port), "--root", str(project)],
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,
     )
+    first = proc.stdout.readline()
+    assert f"http://127.0.0.1:{port}" in first, first + proc.stdout.read()
+    deadline = time.time() + 300  # generous on a loaded 2-core machine
+    while True:
+        try:
+            with urllib.request.urlopen(f"http://127.0.0.1:{port}/health", timeout=2) as resp:
+                assert resp.status == 200
+                return proc
+        except OSError:
+            assert proc.poll() is None, proc.stdout.read()
+            assert time.time() < deadline, "the MLflow UI did not answer"
+            time.sleep(0.5)
+
+
+def _port_closes(port, within_s):
+    deadline = time.time() + within_s
+    while True:
+        with socket.socket() as s:
+            if s.connect_ex(("127.0.0.1", port)) != 0:
+                return True
+        if time.time() > deadline:
+            return False
+        time.sleep(0.1)
+
+
+def test_ui_serves_the_project_store(toy_project):
+    port = _free_port()
+    proc = _start_ui(toy_project, port)
     try:
-        first = proc.stdout.readline()
-        assert f"http://127.0.0.1:{port}" in first
-        deadline = time.time() + 300  # generous on a loaded 2-core machine
-        while True:
-            try:
-                with urllib.request.urlopen(f"http://127.0.0.1:{port}/health", timeout=2) as resp:
-                    assert resp.status == 200
-                    break
-            except OSError:
-                assert proc.poll() is None, proc.stdout.read()
-                assert time.time() < deadline, "the MLflow UI did not answer"
-                time.sleep(0.5)
+        # a second `hands ui` on the same port: one line, exit 2, no server left behind
+        taken = run("ui", "--port", str(port), "--root", str(toy_project))
+        assert taken.returncode == 2 and taken.stderr.count("\n") == 1
+        assert f"127.0.0.1:{port} is already in use" in taken.stderr
         # the same server as a *remote* tracking URI: a reproduction logs through HTTP and resumes through it
         uri = f"http://127.0.0.1:{port}"
-        assert (
-            main(
-                [
-                    "reproduce",
-                    "T.1",
-                    "--profile",
-                    "tiny",
-                    "--rows",
-                    "^Full$",
-                    "--root",
-                    str(toy_project),
-                    "--tracking-uri",
-                    uri,
-                ]
-            )
-            == 0
-        )
-        assert (
-            main(
-                [
-                    "reproduce",
-                    "T.1",
-                    "--profile",
-                    "tiny",
-                    "--rows",
-                    "^Full$",
-                    "--root",
-                    str(toy_project),
-                    "--tracking-uri",
-                    uri,
-                ]
-            )
-            == 0
-        )
+        args = ["reproduce", "T.1", "--profile", "tiny", "--rows", "^Full$", "--root", str(toy_project)]
+        assert main([*args, "--tracking-uri", uri]) == 0
+        assert main([*args, "--tracking-uri", uri]) == 0
         from mlflow import MlflowClient
+
+        from hands.harness.project import process_owner
+        from hands.harness.tracking import Tracker
 
         client = MlflowClient(uri)
         exp = client.get_experiment_by_name("hands/toy")
@@ -141,12 +132,28 @@ def test_ui_serves_the_project_store(toy_project):
         assert origins == ["computed", "reused"]
         # the UI reads the project's own store: the runs made through HTTP are in its SQLite file
         assert (toy_project / ".hands" / "mlflow.db").exists()
+        # claims through a server (no file lock): the first confirms, a second one for the same key withdraws
+        tracker = Tracker(uri)
+        tags = {"hands.kind": "row", "hands.origin": "computed", "hands.config_hash": "k", **process_owner()}
+        first = tracker.claim("hands/toy", "a", tags, None, "k")
+        assert first is not None and tracker.run(first).data.tags["hands.claim"] == "confirmed"
+        assert tracker.claim("hands/toy", "b", tags, None, "k") is None
+        assert [r.info.run_id for r in tracker.claims("hands/toy", "k")] == [first]  # the loser deleted its run
     finally:
+        t0 = time.time()
         proc.terminate()
         proc.wait(timeout=60)
-    # stopping `hands ui` stops the whole server: nothing answers on the port any more
-    with socket.socket() as s:
-        assert s.connect_ex(("127.0.0.1", port)) != 0
+        stopped = time.time() - t0
+    # stopping `hands ui` stops the whole server at once: nothing answers on the port any more
+    assert _port_closes(port, 5) and stopped < 3, stopped
+
+
+def test_ui_leaves_no_server_behind_when_killed(toy_project):
+    port = _free_port()
+    proc = _start_ui(toy_project, port)
+    proc.kill()  # kill -9: `hands ui` cannot clean up; the server's guard notices and takes the server down
+    proc.wait()
+    assert _port_closes(port, 10)
 
 
 def test_model_commands(tmp_path):

@@ -209,3 +209,11 @@ def test_ddp_spawn_on_cpu_trains_a_row_and_logs_from_rank_zero(toy_project):
     client = MlflowClient(Project(toy_project).default_tracking_uri)
     history = client.get_metric_history(rows[0].info.run_id, "epoch")
     assert sorted(m.value for m in history) == [0.0, 1.0]  # two epochs (tiny), logged once each (rank 0 only)
+
+
+def test_relaunching_strategy_is_refused_before_anything_runs(toy_project, capsys):
+    args = ["reproduce", "T.1", "--profile", "tiny", "--root", str(toy_project), "--set", "trainer.devices=2"]
+    assert main([*args, "trainer.strategy=ddp"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "trainer.strategy=ddp (table T.1)" in err and "ddp_spawn" in err
+    assert not (toy_project / ".hands" / "mlflow.db").exists()

@@ -55,6 +55,15 @@ def test_killed_run_resumes(toy_project, tmp_path):
     assert sorted(computed) == ["Full", "Slow lr", "Slow lr", "Small"]  # the killed one + its recomputation
     reused = sorted(r.data.tags["hands.row"] for r in after if r.data.tags.get("hands.origin") == "reused")
     assert reused == ["Full", "Small"]
+    # the run the killed process left RUNNING is marked KILLED by the next start, naming that process
+    killed = next(r for r in after if r.info.run_id == in_flight[0].info.run_id)
+    assert killed.info.status == "KILLED"
+    assert f"({in_flight[0].data.tags['hands.pid']} on " in killed.data.tags["hands.error"]
+    parents = MlflowClient(Project(toy_project).default_tracking_uri).search_runs(
+        [MlflowClient(Project(toy_project).default_tracking_uri).get_experiment_by_name("hands/toy").experiment_id],
+        filter_string="tags.`hands.kind` = 'table'",
+    )
+    assert sorted(p.info.status for p in parents) == ["FINISHED", "KILLED"]
     assert "| Slow lr |" in (toy_project / "tables" / "table-T.1.md").read_text()
 
 

@@ -52,6 +52,7 @@ class RowContext:
 
     @property
     def artifacts_dir(self) -> Path:
+        """``work_dir / "artifacts"`` (created): everything in it is logged as an artifact of the row's run."""
         path = self.work_dir / "artifacts"
         path.mkdir(parents=True, exist_ok=True)
         return path
@@ -118,6 +119,7 @@ class quiet_training:
     """Silence Lightning's banners and the warnings that do not concern a user of the harness."""
 
     def __enter__(self):
+        """Raise Lightning's loggers to ERROR and filter the known harmless warnings."""
         self._levels = {}
         for name in (
             "lightning",
@@ -142,6 +144,7 @@ class quiet_training:
         return self
 
     def __exit__(self, *exc):
+        """Restore the logger levels and the warning filters."""
         self._warnings.__exit__(*exc)
         for name, level in self._levels.items():
             logging.getLogger(name).setLevel(level)

@@ -251,6 +251,7 @@ class _ModuleFiles:
         self._roots: dict[str, Path | None] = {}
 
     def _root(self, top: str) -> Path | None:
+        """The source file of top-level module or package ``top`` (its ``__init__.py``), or None."""
         if top not in self._roots:
             if self.search_path is None:
                 spec = importlib.util.find_spec(top)
@@ -263,6 +264,7 @@ class _ModuleFiles:
         return self._roots[top]
 
     def file(self, module: str) -> Path | None:
+        """The source file of ``module`` (``a/b.py`` or ``a/b/__init__.py``), or None if it has none."""
         top, *rest = module.split(".")
         root = self._root(top)
         if root is None:
@@ -279,6 +281,7 @@ class _ModuleFiles:
 
 
 def _module_name(package: str, base: Path, path: Path) -> str:
+    """The dotted name of ``path``, a file below ``base``, the folder of ``package``."""
     parts = list(path.relative_to(base).with_suffix("").parts)
     if parts[-1] == "__init__":
         parts = parts[:-1]
@@ -286,6 +289,7 @@ def _module_name(package: str, base: Path, path: Path) -> str:
 
 
 def _covered(module: str) -> bool:
+    """Whether ``module`` belongs to one of :data:`COMPUTE_PACKAGES`."""
     return any(module == p or module.startswith(p + ".") for p in COMPUTE_PACKAGES)
 
 
@@ -321,6 +325,7 @@ _DOTTED = re.compile(r"^[A-Za-z_]\w*(\.\w+)+(:\w+)?$")
 
 
 def _strip_docstrings(tree: ast.Module) -> ast.Module:
+    """Remove the docstrings of a module and of its classes and functions, in place (an empty body gets ``pass``)."""
     for node in ast.walk(tree):
         if isinstance(node, (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef)):
             body = node.body
@@ -331,6 +336,7 @@ def _strip_docstrings(tree: ast.Module) -> ast.Module:
 
 
 def _generator_version(tree: ast.Module) -> str | None:
+    """The module-level ``GENERATOR_VERSION = "..."`` constant of a module, or None."""
     for node in tree.body:
         if isinstance(node, ast.Assign) and isinstance(node.value, ast.Constant):
             if any(isinstance(t, ast.Name) and t.id == "GENERATOR_VERSION" for t in node.targets):

@@ -29,11 +29,14 @@ class RunRecord:
 
 @dataclass
 class RowResult:
+    """One row of a table and its runs (one per seed)."""
+
     row: Row
     runs: list[RunRecord] = field(default_factory=list)
 
     @property
     def status(self) -> str:
+        """``ok``, ``failed``, ``incomplete``, ``not run`` or ``published only``."""
         if self.row.published_only:
             return "published only"
         if not self.runs:
@@ -46,9 +49,11 @@ class RowResult:
 
     @property
     def errors(self) -> list[str]:
+        """``seed <n>: <reason>`` of every failed run."""
         return [f"seed {r.seed}: {r.error}" for r in self.runs if r.status == "failed"]
 
     def values(self, column: Column) -> list[float]:
+        """The finite values of ``column`` over the finished seeds."""
         return [
             r.metrics[column.key]
             for r in self.runs
@@ -56,6 +61,7 @@ class RowResult:
         ]
 
     def mean(self, column: Column) -> float | None:
+        """Mean of :meth:`values` (None if there are none)."""
         v = self.values(column)
         return sum(v) / len(v) if v else None
 
@@ -72,6 +78,8 @@ class RowResult:
 
 @dataclass
 class ClaimResult:
+    """The verdict on one claim: on the reproduction (``holds``) and on the published numbers."""
+
     claim: Claim
     statement: str
     holds: bool | None  # None: could not be evaluated (a row failed or is missing)
@@ -80,11 +88,14 @@ class ClaimResult:
 
     @property
     def mark(self) -> str:
+        """✓, ✗ or ? (not evaluable)."""
         return {True: "✓", False: "✗", None: "?"}[self.holds]
 
 
 @dataclass
 class TableResult:
+    """Everything a table file is rendered from."""
+
     spec: Spec
     profile: str
     seeds: list[int]
@@ -94,13 +105,16 @@ class TableResult:
     figures: list[tuple[str, str]] = field(default_factory=list)  # (title, file name beside the table)
 
     def row_result(self, name: str) -> RowResult:
+        """The row called ``name``."""
         return next(r for r in self.rows if r.row.name == name)
 
     @property
     def failed_rows(self) -> list[RowResult]:
+        """The rows whose status is ``failed``."""
         return [r for r in self.rows if r.status == "failed"]
 
     @property
     def score(self) -> str:
+        """``<held>/<total>`` claims."""
         held = sum(1 for c in self.claims if c.holds)
         return f"{held}/{len(self.claims)}"

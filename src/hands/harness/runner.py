@@ -265,6 +265,7 @@ def build_plan(project: Project, specs: list[Spec], opts: Options, hand_model_id
                 continue
             selected = rows_re is None or bool(rows_re.search(row.name))
             config = merge(merge(base, row.overrides), sets)
+            _check_trainer(config.get("trainer") or {}, spec)
             data_fp = synthetic_data_fingerprint(config.get("data", {}), code.generator_versions, user_fp)
             for seed in seeds:
                 identity = {"paper": spec.paper.name, "config": config, "seed": seed}
@@ -294,6 +295,29 @@ def build_plan(project: Project, specs: list[Spec], opts: Options, hand_model_id
             raise HandsError(f"--rows {opts.rows!r} matches no row of table {spec.table} (rows: {names})")
         plans.append(TablePlan(spec, items, seeds))
     return plans
+
+
+#: Lightning strategies whose launcher re-runs the command line once per extra process (``hands reproduce`` itself).
+_RELAUNCHING = ("ddp", "fsdp", "deepspeed")
+_IN_PROCESS = ("ddp_spawn", "ddp_fork", "ddp_notebook")
+
+
+def _check_trainer(trainer: dict[str, Any], spec: Spec) -> None:
+    """Refuse a multi-process strategy that would re-launch ``hands reproduce`` for every rank.
+
+    Lightning's ``ddp``/``fsdp``/``deepspeed`` start their extra processes by running the same command line again;
+    each copy would be a whole reproduction of its own. ``ddp_spawn`` starts them inside the row and works; several
+    machines scale out by sharing one MLflow server (they split the rows).
+    """
+    strategy = str(trainer.get("strategy", "auto"))
+    devices, nodes = str(trainer.get("devices", 1)), str(trainer.get("num_nodes", 1))
+    multi = devices not in ("1", "[0]", "auto") or nodes != "1"
+    if multi and strategy.startswith(_RELAUNCHING) and not strategy.startswith(_IN_PROCESS):
+        raise HandsError(
+            f"trainer.strategy={strategy} (table {spec.table}): Lightning would re-run `hands reproduce` once per "
+            "process; use trainer.strategy=ddp_spawn on one machine, or run the command on several machines that "
+            "share one MLflow server (they split the rows)"
+        )
 
 
 def _progress(console):
@@ -364,6 +388,7 @@ def _handle_signals() -> Iterator[None]:
         return
 
     def handler(signum, _frame):
+        """Raise :class:`Interrupted` for the first signal only."""
         if _SIGNAL["signum"] is None:
             _SIGNAL["signum"] = signum
             raise Interrupted(signum)
@@ -494,6 +519,7 @@ def _reproduce_table(s: Session, plan: TablePlan, progress, task, counter, faile
         records: dict[int, RunRecord | None] = {}
 
         def done(index: int, item: Item, record: RunRecord | None) -> None:
+            """Record one finished item (computed, reused, failed or not run) and report progress."""
             records[index] = record
             if record is not None and record.status == "failed":
                 failed.append(f"{spec.table}/{item.row.name} (seed {item.seed}): {record.error}")

@@ -231,6 +231,7 @@ class Tracker:
         return self._newest(experiment, f"tags.`{key}` = '{value}' and tags.`hands.origin` = 'computed'")
 
     def _newest(self, experiment: str, filter_string: str):
+        """The newest run of ``experiment`` matching ``filter_string``, or None."""
         exp = self.client.get_experiment_by_name(experiment)
         if exp is None:
             return None
@@ -417,6 +418,7 @@ class Heartbeat:
         self._thread.start()
 
     def _loop(self) -> None:
+        """Beat every ``interval_s`` until stopped."""
         while not self._stop.wait(self.interval_s):
             for run_id in list(self.runs):
                 try:
