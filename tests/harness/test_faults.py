@@ -16,6 +16,7 @@ import sqlite3
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 from mlflow import MlflowClient
@@ -24,6 +25,7 @@ from hands.cli import main
 from hands.harness.project import Project, process_owner
 
 DEADLINE_S = 900
+REPO = Path(__file__).resolve().parents[2]
 
 
 def _cmd(root, *args):
@@ -198,17 +200,21 @@ def test_full_disk_is_one_line_and_the_store_still_opens(toy_project):
     assert not any(t.startswith("_alembic_tmp") for t in tables)
 
 
-def test_ddp_spawn_on_cpu_trains_a_row_and_logs_from_rank_zero(toy_project):
-    """Scale-out through Lightning: a tiny row on two CPU processes (gloo); one child run, one metric per epoch."""
+def test_ddp_spawn_on_cpu_trains_a_chapter4_row_and_logs_from_rank_zero(tmp_path):
+    """Scale-out through Lightning: the tiny Full row of Table 4.1 on two CPU processes (gloo), end to end."""
+    (tmp_path / "experiments").mkdir()
+    shutil.copy(REPO / "experiments" / "table-4.1.yaml", tmp_path / "experiments")
     args = ["--rows", "^Full$", "--set", "trainer.accelerator=cpu", "trainer.devices=2", "trainer.strategy=ddp_spawn"]
-    assert main(["reproduce", "T.1", "--profile", "tiny", "--root", str(toy_project), *args]) == 0
-    rows = _runs(toy_project, "tags.`hands.kind` = 'row'")
-    assert len(rows) == 1 and rows[0].data.tags["hands.complete"] == "true"
-    assert rows[0].data.params["trainer.strategy"] == "ddp_spawn"
-    assert len(_runs(toy_project)) == 2  # the table's parent and the row: no stray runs from the second rank
-    client = MlflowClient(Project(toy_project).default_tracking_uri)
-    history = client.get_metric_history(rows[0].info.run_id, "epoch")
-    assert sorted(m.value for m in history) == [0.0, 1.0]  # two epochs (tiny), logged once each (rank 0 only)
+    assert main(["reproduce", "4.1", "--profile", "tiny", "--root", str(tmp_path), *args]) == 0
+    client = MlflowClient(Project(tmp_path).default_tracking_uri)
+    exp = client.get_experiment_by_name("hands/modelloss")
+    runs = client.search_runs([exp.experiment_id])
+    assert sorted(r.data.tags["hands.kind"] for r in runs) == ["row", "table"]  # no stray runs from rank 1
+    row = next(r for r in runs if r.data.tags["hands.kind"] == "row")
+    assert row.data.tags["hands.complete"] == "true" and row.data.params["trainer.strategy"] == "ddp_spawn"
+    assert row.data.metrics["all21_mm"] > 0
+    steps = [m.step for m in client.get_metric_history(row.info.run_id, "train/loss")]
+    assert steps and len(steps) == len(set(steps))  # each step logged once: by rank 0 only
 
 
 def test_relaunching_strategy_is_refused_before_anything_runs(toy_project, capsys):

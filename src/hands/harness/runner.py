@@ -775,10 +775,13 @@ def _compute(s: Session, item: Item, parent: str, run_id: str) -> RunRecord:
                 record.images[img_name] = str(dst)
             tracker.set_tags(run_id, {"hands.complete": "true", "hands.claim": "done"})
             tracker.terminate(run_id, "FINISHED")
-    except BaseException as exc:
-        if not isinstance(exc, (KeyboardInterrupt, SystemExit, HandsError)):  # storing the result failed
-            with contextlib.suppress(Exception):
-                tracker.terminate(run_id, "FAILED")
+    except BaseException as exc:  # also when storing the result failed, or a signal came after training
+        interrupted = isinstance(exc, (KeyboardInterrupt, SystemExit))
+        with contextlib.suppress(Exception):
+            if tracker.run(run_id).info.status == "RUNNING":
+                tracker.terminate(run_id, "KILLED" if interrupted else "FAILED")
+        if interrupted and not isinstance(exc, Interrupted):
+            raise Interrupted(_SIGNAL["signum"] or signal.SIGINT) from None
         raise
     finally:
         s.heartbeat.runs.discard(run_id)
