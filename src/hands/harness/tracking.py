@@ -436,7 +436,8 @@ def storage_error(exc: BaseException, where: str) -> HandsError | None:
     a store that cannot be written), else None. ``where`` names the store or the project in the message."""
     if isinstance(exc, OSError) and exc.errno in STORAGE_ERRNOS:
         name = exc.filename or where
-        return HandsError(f"{name}: cannot write ({exc.strerror}); free space or fix permissions, then rerun")
+        what = "cannot access" if exc.errno in (errno.EACCES, errno.EPERM) else "cannot write"
+        return HandsError(f"{name}: {what} ({exc.strerror}); free space or fix permissions, then rerun")
     text = str(exc).lower()
     if any(key in text for key in _STORAGE_ERRORS):
         return HandsError(
