@@ -476,10 +476,12 @@ def _create_sqlite_store(db: Path, artifact_root: Path | None) -> None:
         store = SqlAlchemyStore(f"sqlite:///{tmp}", root)
         store.engine.dispose()
         os.replace(tmp, db)
-    except Exception as exc:
+    except BaseException as exc:  # Ctrl-C/SIGTERM included: never leave the temporary store behind
         for leftover in (tmp, tmp.with_name(tmp.name + "-journal")):
             with contextlib.suppress(OSError):
                 leftover.unlink()
+        if not isinstance(exc, Exception):
+            raise
         err = storage_error(exc, str(db))
         raise err or HandsError(f"{db}: cannot create the MLflow store ({_first_line(exc)})") from None
 
