@@ -23,15 +23,20 @@ class RunRecord:
     config_hash: str = ""
     curves: dict[str, dict[str, Any]] = field(default_factory=dict)
     images: dict[str, str] = field(default_factory=dict)  # name -> local file path
+    computed_commit: str = ""  # the git commit (+ " (dirty)") of the process that computed these results
+    computed_at: str = ""  # when they were computed ("YYYY-MM-DD HH:MM UTC")
 
 
 @dataclass
 class RowResult:
+    """One row of a table and its runs (one per seed)."""
+
     row: Row
     runs: list[RunRecord] = field(default_factory=list)
 
     @property
     def status(self) -> str:
+        """``ok``, ``failed``, ``incomplete``, ``not run`` or ``published only``."""
         if self.row.published_only:
             return "published only"
         if not self.runs:
@@ -44,9 +49,11 @@ class RowResult:
 
     @property
     def errors(self) -> list[str]:
+        """``seed <n>: <reason>`` of every failed run."""
         return [f"seed {r.seed}: {r.error}" for r in self.runs if r.status == "failed"]
 
     def values(self, column: Column) -> list[float]:
+        """The finite values of ``column`` over the finished seeds."""
         return [
             r.metrics[column.key]
             for r in self.runs
@@ -54,6 +61,7 @@ class RowResult:
         ]
 
     def mean(self, column: Column) -> float | None:
+        """Mean of :meth:`values` (None if there are none)."""
         v = self.values(column)
         return sum(v) / len(v) if v else None
 
@@ -70,7 +78,7 @@ class RowResult:
 
 @dataclass
 class ClaimResult:
-    """One claim's verdict on the reproduction.
+    """One claim's verdict on the reproduction (``holds``) and on the published numbers.
 
     ``beyond_noise`` (comparative claims with at least 2 seeds on every row they compare, see
     :func:`hands.harness.claims.noise`): True when every margin the verdict rests on exceeds the seeds' pooled
@@ -87,6 +95,7 @@ class ClaimResult:
 
     @property
     def mark(self) -> str:
+        """✓, ✓ (within noise), ✗ or ? (not evaluable)."""
         if self.holds and self.beyond_noise is False:
             return "✓ (within noise)"
         return {True: "✓", False: "✗", None: "?"}[self.holds]
@@ -94,6 +103,8 @@ class ClaimResult:
 
 @dataclass
 class TableResult:
+    """Everything a table file is rendered from."""
+
     spec: Spec
     profile: str
     seeds: list[int]
@@ -104,10 +115,12 @@ class TableResult:
     notice: str = ""  # shown under the title, e.g. why this table was written beside the table of record
 
     def row_result(self, name: str) -> RowResult:
+        """The row called ``name``."""
         return next(r for r in self.rows if r.row.name == name)
 
     @property
     def failed_rows(self) -> list[RowResult]:
+        """The rows whose status is ``failed``."""
         return [r for r in self.rows if r.status == "failed"]
 
     @property
