@@ -105,7 +105,7 @@ def test_changed_constant_recomputes_unchanged_code_reuses(toy_project, toy_copy
     assert main([*args, "--dry-run"]) == 0
     out = capsys.readouterr().err
     assert re.search(r"reuse run \w+ \(computed at commit \S+", out), out
-    md = (toy_project / "tables" / "table-T.1.md").read_text()
+    md = (toy_project / "tables" / "tiny" / "table-T.1.md").read_text()
     assert re.search(r"Full · 0 · `\w+` · reused \(from `\w+`\) · computed at `[^`]+` on \d{4}-\d\d-\d\d", md), md
 
     toy_copy.write_text(toy_copy.read_text().replace("LOSS_SCALE = 1.0", "LOSS_SCALE = 2.0"))
@@ -146,7 +146,7 @@ def test_reused_rows_leave_no_temporary_folders(toy_project, tmp_path, monkeypat
     args = ["reproduce", "T.1", "--profile", "tiny", "--root", str(toy_project)]
     assert main(args) == 0
     assert main(args) == 0  # three reused rows, their curves downloaded for the figures
-    assert (toy_project / "tables" / "table-T.1-loss.png").exists()
+    assert (toy_project / "tables" / "tiny" / "table-T.1-fig2-loss.png").exists()
     assert main(["tables", "T.1", "--root", str(toy_project)]) == 0
     assert sorted(p.name for p in scratch.iterdir() if p.name.startswith("hands-")) == []
 
@@ -170,5 +170,5 @@ def test_copied_or_moved_project_keeps_its_artifacts_to_itself(toy_project, tmp_
 
     shutil.rmtree(orig)  # the original is gone: the moved project reads its own artifacts
     assert main([*args, "--root", str(moved)]) == 0  # both rows reused, curves read from moved/.hands
-    assert (moved / "tables" / "table-T.1-loss.png").exists()
+    assert (moved / "tables" / "tiny" / "table-T.1-fig2-loss.png").exists()
     assert not orig.exists()
