@@ -222,3 +222,31 @@ def test_markdown_notice_renders_under_the_title(tmp_path):
     res = result(_spec(tmp_path), "full")
     res.notice = "Not the table of record: because."
     assert render_markdown(res).splitlines()[2] == "> **Not the table of record: because.**"
+
+
+def test_table_files_are_replaced_atomically(tmp_path):
+    """Two processes finishing one table at once: a reader sees a whole old file or a whole new one, and no
+    temporary file is left behind (the files are written beside the table and renamed into place)."""
+    import threading
+
+    from hands.harness.tables import write_table
+
+    spec = _spec(tmp_path)
+    a, b = result(spec, "full"), result(spec, "full", values={**GOOD, "Full": [(0.05, 0.18), (0.07, 0.2)]})
+    folder = tmp_path / "tables"
+    write_table(a, folder)
+    wholes = {render_markdown(a), render_markdown(b)}
+    stop, seen = threading.Event(), []
+
+    def reader():
+        while not stop.is_set():
+            seen.append((folder / "table-T.1.md").read_text(encoding="utf-8"))
+
+    t = threading.Thread(target=reader)
+    t.start()
+    for i in range(40):
+        write_table(b if i % 2 else a, folder)
+    stop.set()
+    t.join()
+    assert seen and all(text in wholes for text in seen)
+    assert sorted(p.name for p in folder.iterdir()) == ["table-T.1.csv", "table-T.1.json", "table-T.1.md"]

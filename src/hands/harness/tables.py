@@ -256,10 +256,30 @@ def write_table(result: TableResult, tables_dir: Path, stem: str | None = None) 
     tables_dir.mkdir(parents=True, exist_ok=True)
     stem = stem or f"table-{result.spec.table}"
     paths = [tables_dir / f"{stem}.md", tables_dir / f"{stem}.csv", tables_dir / f"{stem}.json"]
-    paths[0].write_text(render_markdown(result), encoding="utf-8")
-    paths[1].write_text(render_csv(result), encoding="utf-8")
-    paths[2].write_text(json.dumps(to_json(result), indent=2, ensure_ascii=False) + "\n", encoding="utf-8")
+    texts = (
+        render_markdown(result),
+        render_csv(result),
+        json.dumps(to_json(result), indent=2, ensure_ascii=False) + "\n",
+    )
+    for path, text in zip(paths, texts, strict=True):
+        _write_atomic(path, text)
     return paths
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    """Write ``text`` to a temporary file beside ``path`` and rename it into place: a reader (or a second process
+    finishing the same table) sees the old file or the new one, never a half-written one."""
+    import os
+    import tempfile
+
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
 
 
 def table_dir(tables_root: Path, profile: str) -> Path:
