@@ -75,3 +75,5 @@ claims:
 figures:
   - {kind: bars}
   - {kind: curves, curve: pcf_all21, title: "Fig. 4.5a: percentage of correct frames (All-21)", x_label: "max joint error threshold (mm)", y_label: "frames (%)"}
+  - {kind: curves, curve: learning_all21, title: "Learning curves: All-21 error of 64 test frames during training (convergence check)", x_label: "training step", y_label: "All-21 error (mm)"}
+  - {kind: curves, curve: learning_unlab15, title: "Learning curves: Unlab-15 error of 64 test frames during training", x_label: "training step", y_label: "Unlab-15 error (mm)"}

@@ -47,6 +47,15 @@ def test_reproduce_on_nyu_format_data(tmp_path, nyu_root):
     assert row.data.tags["hands.data_fingerprint"].startswith("user-")
     assert row.data.metrics["all21_mm"] > 0
     assert str(nyu_root) in (project / "tables" / "tiny" / "table-4.1.md").read_text()
+    # learning curves: errors of the monitored test frames at the training steps, as curves and stepped metrics
+    history = client.get_metric_history(row.info.run_id, "monitor/all21_mm")
+    assert [m.step for m in history] == [1, 2] and all(m.value > 0 for m in history)
+    import json
+
+    curve = json.loads(
+        Path(client.download_artifacts(row.info.run_id, "curves/learning_all21.json", str(tmp_path))).read_text()
+    )
+    assert curve["x"] == [1, 2] and curve["y"] == pytest.approx([m.value for m in history])
 
 
 def test_corrupt_nyu_data_is_one_line(tmp_path, nyu_root, capsys):

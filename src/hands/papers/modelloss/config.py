@@ -123,4 +123,7 @@ METRICS = {
 
 CURVES = {
     "pcf_all21": "percentage of frames whose max All-21 error is below a threshold (Fig. 4.5)",
+    "learning_all21": "All-21 error (mm) of 64 test frames over the training steps (convergence check)",
+    "learning_unlab15": "Unlab-15 error (mm) of 64 test frames over the training steps (convergence check)",
+    "learning_lab6": "Lab-6 error (mm) of 64 test frames over the training steps (convergence check)",
 }

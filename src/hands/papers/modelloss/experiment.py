@@ -6,7 +6,10 @@ every metric the chapter defines, so a row shared by Tables 4.1, 4.2 and 4.3 is 
 * keypoint errors on the NYU-like test set over Unlab-15 / Lab-6 / All-21 / Match-11 (Tables 4.1, 4.3),
 * k-means (k=2) F1 of the predicted bone-length vectors of the two test subjects (Table 4.2),
 * MDPC of the predictions, of the biased labels and of the clean labels on HIM-like / NYU-like test data (4.3.4),
-* the All-21 percentage-of-correct-frames curve (Fig. 4.5, 4.8) and a picture of HIM-like test frames (Fig. 4.6).
+* the All-21 percentage-of-correct-frames curve (Fig. 4.5, 4.8) and a picture of HIM-like test frames (Fig. 4.6),
+* learning curves: Unlab-15 / Lab-6 / All-21 error on :data:`MONITOR_FRAMES` evenly spaced test frames at
+  :data:`MONITOR_POINTS` points of the training (``learning_*`` curves and ``monitor/*`` metrics with their step).
+  They only show whether the training has converged at the profile's step count; nothing is selected by them.
 """
 
 from __future__ import annotations
@@ -16,6 +19,9 @@ from typing import Any
 import numpy as np
 
 from hands.papers.modelloss import evaluate as ev
+
+MONITOR_FRAMES = 64  # test frames evaluated during training for the learning curves
+MONITOR_POINTS = 12  # evaluations per training (evenly spaced steps, the last one at the end)
 
 
 def _predict(module, depthset, batch_size: int) -> tuple[np.ndarray, np.ndarray | None]:
@@ -32,6 +38,44 @@ def _predict(module, depthset, batch_size: int) -> tuple[np.ndarray, np.ndarray 
             if out.get("bone_lengths") is not None:
                 lengths.append(out["bone_lengths"].detach().cpu().double().numpy())
     return np.concatenate(keypoints), (np.concatenate(lengths) if lengths else None)
+
+
+def _learning_monitor(test, batch_size: int, steps: int):
+    """A Lightning callback: errors on a fixed subset of the test frames at evenly spaced steps (see the module
+    docstring); ``.curves`` holds ``{subset key: (steps, mm)}`` afterwards."""
+    import lightning as L
+    import torch
+
+    from hands.papers.modelloss.batches import eval_batches
+
+    index = np.unique(np.linspace(0, len(test) - 1, min(MONITOR_FRAMES, len(test))).round().astype(int))
+    subset = test.subset(index)
+    batches = list(eval_batches(subset, batch_size))
+    at = set(np.unique(np.linspace(0, steps, MONITOR_POINTS + 1)[1:].round().astype(int)).tolist())
+
+    class Monitor(L.Callback):
+        def __init__(self) -> None:
+            self.steps: list[int] = []
+            self.values: dict[str, list[float]] = {}
+
+        def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
+            step = int(trainer.global_step)
+            if step not in at or (self.steps and self.steps[-1] == step):
+                return
+            with torch.no_grad():
+                pred = np.concatenate([pl_module.predict(b)["keypoints"].cpu().double().numpy() for b in batches])
+            metrics, _ = ev.keypoint_metrics(pred, subset.keypoints_true)
+            self.steps.append(step)
+            for key in ("unlab15_mm", "lab6_mm", "all21_mm"):
+                self.values.setdefault(key, []).append(metrics[key])
+            if trainer.logger is not None:
+                trainer.logger.log_metrics({f"monitor/{k}": metrics[k] for k in self.values}, step=step)
+
+        @property
+        def curves(self) -> dict[str, tuple[list[int], list[float]]]:
+            return {key: (self.steps, values) for key, values in self.values.items()}
+
+    return Monitor()
 
 
 def run_row(config: dict[str, Any], context) -> dict[str, float]:
@@ -71,8 +115,12 @@ def run_row(config: dict[str, Any], context) -> dict[str, float]:
         )
         loader = DataLoader(stream, batch_size=None)
         steps = config["train"]["steps"]
-        trainer = context.trainer(max_steps=steps, log_every_n_steps=max(1, min(50, steps // 10)))
+        monitor = _learning_monitor(test, batch_size, steps)
+        trainer = context.trainer(max_steps=steps, log_every_n_steps=max(1, min(50, steps // 10)), callbacks=[monitor])
         trainer.fit(module, loader)
+        for key, (at_steps, values) in monitor.curves.items():
+            name = "learning_" + key.removesuffix("_mm")
+            context.log_curve(name, at_steps, values, "training step", f"{key.removesuffix('_mm')} error (mm)")
         pred_test, lengths = _predict(module, test, batch_size)
         pred_him, _ = _predict(module, him, batch_size)
         if lengths is None:  # direct regression has no bone-length output: measure its keypoints
