@@ -215,6 +215,8 @@ def test_ddp_spawn_on_cpu_trains_a_chapter4_row_and_logs_from_rank_zero(tmp_path
     assert row.data.metrics["all21_mm"] > 0
     steps = [m.step for m in client.get_metric_history(row.info.run_id, "train/loss")]
     assert steps and len(steps) == len(set(steps))  # each step logged once: by rank 0 only
+    monitored = [m.step for m in client.get_metric_history(row.info.run_id, "monitor/all21_mm")]
+    assert monitored == sorted(set(monitored)) and monitored  # the learning-curve monitor ran on the workers
 
 
 def test_relaunching_strategy_is_refused_before_anything_runs(toy_project, capsys):

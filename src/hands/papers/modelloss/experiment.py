@@ -16,6 +16,7 @@ from __future__ import annotations
 
 from typing import Any
 
+import lightning as L
 import numpy as np
 
 from hands.papers.modelloss import evaluate as ev
@@ -40,42 +41,41 @@ def _predict(module, depthset, batch_size: int) -> tuple[np.ndarray, np.ndarray 
     return np.concatenate(keypoints), (np.concatenate(lengths) if lengths else None)
 
 
-def _learning_monitor(test, batch_size: int, steps: int):
-    """A Lightning callback: errors on a fixed subset of the test frames at evenly spaced steps (see the module
-    docstring); ``.curves`` holds ``{subset key: (steps, mm)}`` afterwards."""
-    import lightning as L
-    import torch
+class LearningMonitor(L.Callback):
+    """Errors on a fixed subset of the test frames at evenly spaced steps (see the module docstring).
 
-    from hands.papers.modelloss.batches import eval_batches
+    ``.curves`` holds ``{subset key: (steps, mm)}`` afterwards in the process that trained; with ``ddp_spawn`` the
+    training ran in worker processes, so only the ``monitor/*`` metrics (logged by rank 0) remain.
+    """
 
-    index = np.unique(np.linspace(0, len(test) - 1, min(MONITOR_FRAMES, len(test))).round().astype(int))
-    subset = test.subset(index)
-    batches = list(eval_batches(subset, batch_size))
-    at = set(np.unique(np.linspace(0, steps, MONITOR_POINTS + 1)[1:].round().astype(int)).tolist())
+    def __init__(self, test, batch_size: int, steps: int) -> None:
+        from hands.papers.modelloss.batches import eval_batches
 
-    class Monitor(L.Callback):
-        def __init__(self) -> None:
-            self.steps: list[int] = []
-            self.values: dict[str, list[float]] = {}
+        index = np.unique(np.linspace(0, len(test) - 1, min(MONITOR_FRAMES, len(test))).round().astype(int))
+        self.subset = test.subset(index)
+        self.batches = list(eval_batches(self.subset, batch_size))
+        self.at = set(np.unique(np.linspace(0, steps, MONITOR_POINTS + 1)[1:].round().astype(int)).tolist())
+        self.steps: list[int] = []
+        self.values: dict[str, list[float]] = {}
 
-        def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
-            step = int(trainer.global_step)
-            if step not in at or (self.steps and self.steps[-1] == step):
-                return
-            with torch.no_grad():
-                pred = np.concatenate([pl_module.predict(b)["keypoints"].cpu().double().numpy() for b in batches])
-            metrics, _ = ev.keypoint_metrics(pred, subset.keypoints_true)
-            self.steps.append(step)
-            for key in ("unlab15_mm", "lab6_mm", "all21_mm"):
-                self.values.setdefault(key, []).append(metrics[key])
-            if trainer.logger is not None:
-                trainer.logger.log_metrics({f"monitor/{k}": metrics[k] for k in self.values}, step=step)
+    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
+        import torch
 
-        @property
-        def curves(self) -> dict[str, tuple[list[int], list[float]]]:
-            return {key: (self.steps, values) for key, values in self.values.items()}
+        step = int(trainer.global_step)
+        if step not in self.at or (self.steps and self.steps[-1] == step):
+            return
+        with torch.no_grad():
+            pred = np.concatenate([pl_module.predict(b)["keypoints"].cpu().double().numpy() for b in self.batches])
+        metrics, _ = ev.keypoint_metrics(pred, self.subset.keypoints_true)
+        self.steps.append(step)
+        for key in ("unlab15_mm", "lab6_mm", "all21_mm"):
+            self.values.setdefault(key, []).append(metrics[key])
+        if trainer.logger is not None:
+            trainer.logger.log_metrics({f"monitor/{k}": metrics[k] for k in self.values}, step=step)
 
-    return Monitor()
+    @property
+    def curves(self) -> dict[str, tuple[list[int], list[float]]]:
+        return {key: (self.steps, values) for key, values in self.values.items()}
 
 
 def run_row(config: dict[str, Any], context) -> dict[str, float]:
@@ -115,7 +115,7 @@ def run_row(config: dict[str, Any], context) -> dict[str, float]:
         )
         loader = DataLoader(stream, batch_size=None)
         steps = config["train"]["steps"]
-        monitor = _learning_monitor(test, batch_size, steps)
+        monitor = LearningMonitor(test, batch_size, steps)
         trainer = context.trainer(max_steps=steps, log_every_n_steps=max(1, min(50, steps // 10)), callbacks=[monitor])
         trainer.fit(module, loader)
         for key, (at_steps, values) in monitor.curves.items():
