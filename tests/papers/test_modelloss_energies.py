@@ -20,7 +20,6 @@ from hands.models.skeleton import DOF_NAMES, Skeleton
 from hands.models.sog import sog_from_hand_model
 from hands.papers.modelloss import config as cfg
 from hands.papers.modelloss import losses, tracker
-from hands.papers.modelloss.batches import make_batch
 from hands.papers.modelloss.synthetic import nyu_like
 
 D = torch.float64
@@ -38,9 +37,7 @@ def hand():
 
 def _frames(split: str, n: int = N_FRAMES, seed: int = 7):
     ds = nyu_like(n, seed=seed, split=split)
-    batch = make_batch([(ds, i) for i in range(len(ds))], supervision="lab6", with_truth=True)
-    batch = {k: (v.to(D) if v.is_floating_point() else v) for k, v in batch.items()}
-    return ds, batch
+    return ds, tracker.frame_batch(ds, D)
 
 
 @pytest.fixture(scope="module")
@@ -54,9 +51,7 @@ def test_frames():
 
 
 def _truth(ds, skeleton):
-    theta = torch.tensor(np.array(ds.theta), dtype=D)
-    alpha = tracker.truth_alpha(skeleton, torch.tensor(np.array(ds.bone_lengths), dtype=D))
-    return theta, alpha
+    return tracker.truth(ds, skeleton)
 
 
 def _start(theta, seed=1):

@@ -19,7 +19,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import tempfile
 import threading
 from collections import OrderedDict
 from collections.abc import Callable, Iterable, Mapping
@@ -29,6 +28,7 @@ from typing import Any, TypeVar
 import numpy as np
 
 from hands.errors import DataError
+from hands.fileio import atomic_write
 
 __all__ = ["MEMORY", "MemoryCache", "cached", "fingerprint", "read_npz", "write_npz"]
 
@@ -64,16 +64,8 @@ def write_npz(path: str | Path, arrays: Mapping[str, np.ndarray], fp: str) -> No
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez_compressed(f, **{_FINGERPRINT_KEY: np.array(fp)}, **arrays)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_write(path, "wb", fsync=True) as f:
+        np.savez_compressed(f, **{_FINGERPRINT_KEY: np.array(fp)}, **arrays)
 
 
 def read_npz(path: str | Path, required: Iterable[str], expected_fingerprint: str | None = None) -> dict[str, Any]:

@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from hands.fileio import atomic_write
 from hands.harness.results import RowResult, TableResult
 from hands.harness.spec import PROFILES, Column
 
@@ -261,25 +262,10 @@ def write_table(result: TableResult, tables_dir: Path, stem: str | None = None) 
         render_csv(result),
         json.dumps(to_json(result), indent=2, ensure_ascii=False) + "\n",
     )
-    for path, text in zip(paths, texts, strict=True):
-        _write_atomic(path, text)
-    return paths
-
-
-def _write_atomic(path: Path, text: str) -> None:
-    """Write ``text`` to a temporary file beside ``path`` and rename it into place: a reader (or a second process
-    finishing the same table) sees the old file or the new one, never a half-written one."""
-    import os
-    import tempfile
-
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+    for path, text in zip(paths, texts, strict=True):  # renamed into place: never a half-written table
+        with atomic_write(path) as fh:
             fh.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    return paths
 
 
 def table_dir(tables_root: Path, profile: str) -> Path:

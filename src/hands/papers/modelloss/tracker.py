@@ -46,8 +46,10 @@ __all__ = [
     "collision_at_truth",
     "energy_terms",
     "fit_frames",
+    "frame_batch",
     "keypoint_error_mm",
     "perturb",
+    "truth",
     "truth_alpha",
 ]
 
@@ -74,6 +76,23 @@ def truth_alpha(skeleton: Skeleton, bone_lengths: Tensor, rel_eigenvalue: float 
     alpha = pca.coefficients(bone_lengths.to(pca.mean.dtype))
     keep = pca.eigenvalues[: pca.n_components] > rel_eigenvalue * pca.eigenvalues.max()
     return alpha * keep.to(alpha.dtype)
+
+
+def frame_batch(ds, dtype: torch.dtype = torch.float64) -> dict[str, Tensor]:
+    """Every frame of a set as one tracker batch (:func:`~hands.papers.modelloss.batches.make_batch`, Lab-6
+    supervision, with ``keypoints_true``), floating tensors in ``dtype``."""
+    from hands.papers.modelloss.batches import make_batch
+
+    batch = make_batch([(ds, i) for i in range(len(ds))], supervision="lab6", with_truth=True)
+    return {k: (v.to(dtype) if v.is_floating_point() else v) for k, v in batch.items()}
+
+
+def truth(ds, skeleton: Skeleton) -> tuple[Tensor, Tensor]:
+    """True ``theta (N, 26)`` and bone coefficients ``alpha (N, K)`` (:func:`truth_alpha`) of a synthetic set's
+    frames, in the skeleton's dtype (the set's ``theta`` is NaN for real data)."""
+    dtype = skeleton.rest_lengths.dtype
+    theta = torch.tensor(ds.theta, dtype=dtype)
+    return theta, truth_alpha(skeleton, torch.tensor(ds.bone_lengths, dtype=dtype))
 
 
 def perturb(theta: Tensor, generator: torch.Generator, angle_deg: float = 20.0, translation_mm: float = 15.0) -> Tensor:
@@ -113,6 +132,7 @@ def energy_terms(
     slack_mm: float = 0.0,
     collision_radius: float = losses.COLLISION_RADIUS,
     dissim_cap: bool = True,
+    pair_mask: Tensor | None = None,
 ) -> dict[str, Tensor]:
     """Unweighted energy terms of Eq. 4.3 per frame, for skeleton parameters.
 
@@ -126,6 +146,7 @@ def energy_terms(
         slack_mm: slack of Eq. 4.11, mm.
         collision_radius: contact radius of E_collision, sigmas.
         dissim_cap: cap each image Gaussian's explained overlap (``False``: Eq. 4.6 as printed).
+        pair_mask: :func:`~hands.papers.modelloss.losses.collision_pair_mask` of ``sog`` (computed if None).
 
     Returns:
         dict name -> ``(B,)`` (the units of :mod:`hands.papers.modelloss.losses`).
@@ -139,7 +160,9 @@ def energy_terms(
             batch["img_depth"].to(mu.dtype), batch["img_mask"], batch.get("img_self_sim"), dissim_cap,
         )  # fmt: skip
     if "collision" in terms:
-        out["collision"] = losses.e_collision(mu, sigma, losses.collision_pair_mask(sog.bone_index), collision_radius)
+        if pair_mask is None:
+            pair_mask = losses.collision_pair_mask(sog.bone_index)
+        out["collision"] = losses.e_collision(mu, sigma, pair_mask, collision_radius)
     if "bone" in terms:
         out["bone"] = losses.e_bone(alpha)
     if "lim" in terms:
@@ -221,6 +244,8 @@ def fit_frames(
     # translation in metres: 1 mm steps where the angles take 0.01 rad (Adam); gd: gradients per metre are ~10x
     # those per radian, and a radian is ~25x the hand's size in metres
     step_scale[3:6] = 0.1 if adam else 0.004
+    if "collision" in active:  # the same pairs at every iteration
+        term_options.setdefault("pair_mask", losses.collision_pair_mask(sog.bone_index))
     for _ in range(int(iterations)):
         opt.zero_grad()
         t = energy_terms(theta, alpha, batch, skeleton, sog, active, **term_options)
@@ -302,7 +327,6 @@ def main(n_frames: int = 12, iterations: int = 300) -> None:
     from hands.models.keypoints import UNLAB_15
     from hands.models.sog import sog_from_hand_model
     from hands.papers.modelloss import config as cfg
-    from hands.papers.modelloss.batches import make_batch
     from hands.papers.modelloss.synthetic import nyu_like
 
     model = load_hand_model("builtin", "right", dtype=torch.float64)
@@ -312,10 +336,7 @@ def main(n_frames: int = 12, iterations: int = 300) -> None:
     base = {k: weights[k] for k in ("joint", "lim", "bone")}
     for split in ("train", "test"):
         ds = nyu_like(n_frames, seed=5, split=split)
-        batch = make_batch([(ds, i) for i in range(len(ds))], with_truth=True)
-        batch = {k: (v.double() if v.is_floating_point() else v) for k, v in batch.items()}
-        theta = torch.tensor(ds.theta)
-        alpha = truth_alpha(skeleton, torch.tensor(ds.bone_lengths))
+        batch, (theta, alpha) = frame_batch(ds), truth(ds, skeleton)
         cal = calibrate(batch, skeleton, sog, theta, alpha, weights)
         print(f"{split}: weighted terms at the truth  {_fmt(cal['truth'])}")
         print(f"{split}: weighted terms at the starts {_fmt(cal['start'])}")

@@ -1,0 +1,44 @@
+"""Atomic file writes: write beside the target, then rename into place (cheap to import: standard library only).
+
+A reader, or a second process writing the same file, sees the old file or the new one, never a half-written one;
+a failed write leaves the old file and no temporary file behind.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
+from typing import IO
+
+__all__ = ["atomic_write"]
+
+
+@contextlib.contextmanager
+def atomic_write(path: str | Path, mode: str = "w", fsync: bool = False) -> Iterator[IO]:
+    """Open a temporary file beside ``path`` for writing; on success rename it to ``path``.
+
+    Args:
+        path: the target file (its folder must exist).
+        mode: ``"w"`` (text, UTF-8) or ``"wb"``.
+        fsync: flush the data to disk before the rename (for files that must survive a crash).
+
+    Yields:
+        the open temporary file.
+    """
+    if mode not in ("w", "wb"):
+        raise ValueError(f"atomic_write: mode must be 'w' or 'wb', got {mode!r}")
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, mode, **({"encoding": "utf-8"} if mode == "w" else {})) as fh:
+            yield fh
+            if fsync:
+                fh.flush()
+                os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
