@@ -166,7 +166,7 @@ def bench_width(width: int, skeleton, sog, batch, device: torch.device, repeats:
     """Milliseconds of one proposed-method training step (all terms, Adam) and of one inference forward (B=1)."""
     torch.manual_seed(0)
     mod = ModelLossModule({"model": {"width": width}}, skeleton, sog).to(device)
-    opt = mod.configure_optimizers()
+    opt = mod.configure_optimizers()["optimizer"]
 
     def step() -> None:
         loss = mod.total_loss(mod.loss_terms(batch))

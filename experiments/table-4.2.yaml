@@ -33,16 +33,20 @@ profiles:
       model: {width: 8}
   smoke:
     seeds: 1
+    jobs: 2
     overrides:
       data: {n_train: 600, n_handid: 200, n_him: 600, n_test: 200, n_him_test: 100}
-      train: {steps: 120, batch_size: 16}
-      model: {width: 16}
+      train: {steps: 120, batch_size: 16, warmup_steps: 10}
+      model: {width: 16, input_px: 64}
   full:
+    # sized for 2 CPU cores: two rows train at once (jobs), a width-16 encoder on the crop area-resampled to 64 px,
+    # 2,000 Adam steps with warm-up + cosine decay (the labelled error has levelled off by then: README, Chapter 4)
     seeds: 3
+    jobs: 2
     overrides:
       data: {n_train: 8000, n_handid: 2400, n_him: 8000, n_test: 1000, n_him_test: 500}
-      train: {steps: 2400, batch_size: 16}
-      model: {width: 16}
+      train: {steps: 2000, batch_size: 16}
+      model: {width: 16, input_px: 64}
   paper:
     # the thesis's scale, for a GPU (--profile paper --set trainer.accelerator=gpu): ResNet-18 width 64, batch 16,
     # NYU's 72,757 training / 8,252 test frames and HANDID's 3,601; the thesis gives no step count (budget here)

@@ -66,6 +66,14 @@ def build_parser() -> argparse.ArgumentParser:
     _tracking(p)
     p.add_argument("--dry-run", action="store_true", help="print what would run and what is reused, run nothing")
     p.add_argument("--force", action="store_true", help="recompute selected rows even if finished runs exist")
+    p.add_argument(
+        "--jobs",
+        type=int,
+        metavar="N",
+        help="train up to N rows at once, in N processes that share the store and split the CPU cores "
+        "(default: the profile's jobs, at most the CPU cores: 2 for smoke and full, else 1)",
+    )
+    p.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
 
     p = sub.add_parser("tables", help="re-render tables from the MLflow store without training")
     _common(p)
@@ -125,6 +133,7 @@ def cmd_list(args) -> int:
 def cmd_reproduce(args) -> int:
     from hands.harness.project import find_project
     from hands.harness.runner import Options, reproduce
+    from hands.harness.spec import MAX_JOBS
 
     if args.all and args.tables:
         raise HandsError("give table ids or --all, not both")
@@ -141,7 +150,12 @@ def cmd_reproduce(args) -> int:
         dry_run=args.dry_run,
         force=args.force,
         command="hands " + shlex.join(sys.argv[1:]),
+        jobs=args.jobs,
+        worker=args.worker,
+        argv=list(getattr(args, "argv", sys.argv[1:])),
     )
+    if args.jobs is not None and not 1 <= args.jobs <= MAX_JOBS:
+        raise HandsError(f"--jobs {args.jobs}: must be between 1 and {MAX_JOBS}")
     return reproduce(find_project(args.root), opts)
 
 
@@ -278,6 +292,7 @@ COMMANDS = {
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    args.argv = list(argv) if argv is not None else sys.argv[1:]  # for the workers of `reproduce --jobs`
     if not args.command:
         parser.print_help()
         return 0

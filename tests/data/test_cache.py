@@ -100,3 +100,23 @@ def test_memory_cache_shares_one_copy_and_is_bounded(tmp_path):
     off = MemoryCache(0)  # HANDS_DATA_MEMORY_MB=0: no sharing
     off.put("a", a, a.nbytes)
     assert off.get("a") is None and len(off) == 0
+
+
+def test_processes_sharing_the_cache_build_a_dataset_once(tmp_path):
+    """Two processes that need the same missing dataset at once (``reproduce --jobs``): one builds, one reads."""
+    import subprocess
+    import sys
+
+    script = (
+        "import sys, time, numpy as np\n"
+        "from hands.data.cache import cached\n"
+        "log = sys.argv[2]\n"
+        "def build():\n"
+        "    open(log, 'a').write('built\\n'); time.sleep(1.5); return np.arange(5.0)\n"
+        "v = cached(sys.argv[1], 'fp0', build, lambda a: {'x': a}, lambda d, fp: d['x'], ('x',), memory=None)\n"
+        "assert v.tolist() == [0, 1, 2, 3, 4]\n"
+    )
+    log = tmp_path / "log"
+    procs = [subprocess.Popen([sys.executable, "-c", script, str(tmp_path / "cache"), str(log)]) for _ in range(2)]
+    assert [p.wait(timeout=120) for p in procs] == [0, 0]
+    assert log.read_text() == "built\n"

@@ -128,6 +128,25 @@ def test_network_shapes_and_initial_hand(hand):
         net(depth[:, 0], centre)
 
 
+def test_encoder_input_px_resamples_the_crop(hand):
+    """``model.input_px`` < 128: the encoder sees the 2x2-area-averaged crop (same weights, same outputs)."""
+    _, skeleton, _ = hand
+    depth = torch.rand(2, 1, 128, 128) * 2 - 1
+    centre = torch.tensor([[0.0, 0.0, 0.5], [0.1, -0.05, 0.7]])
+    torch.manual_seed(0)
+    small = ModelLossNet(skeleton, "proposed", width=8, input_px=64).eval()
+    seen = []
+    small.encoder.register_forward_hook(lambda m, args, out: seen.append(args[0].shape))
+    out = small(depth, centre)
+    assert seen == [torch.Size([2, 1, 64, 64])]
+    pooled = torch.nn.functional.avg_pool2d(depth, 2)
+    again = small(pooled, centre)  # already 64 x 64: not resampled again
+    for key in out:
+        assert torch.allclose(out[key], again[key], atol=1e-6), key
+    with pytest.raises(ValueError, match="input_px"):
+        ModelLossNet(skeleton, "proposed", width=8, input_px=8)
+
+
 def test_decoder_matches_skeleton(hand):
     _, skeleton, sog = hand
     gen = torch.Generator().manual_seed(3)
@@ -174,7 +193,7 @@ def test_training_reduces_loss_each_method(hand, batch):
         cfg = small_config(method)
         cfg["model"]["rotation"] = rotation
         mod = ModelLossModule(cfg, skeleton, sog)
-        opt = mod.configure_optimizers()
+        opt = mod.configure_optimizers()["optimizer"]
         values = []
         for _ in range(12):
             loss = mod.total_loss(mod.loss_terms(batch))
@@ -183,6 +202,43 @@ def test_training_reduces_loss_each_method(hand, batch):
             opt.step()
             values.append(loss.item())
         assert values[-1] < values[0], (method, values)
+
+
+def test_cosine_schedule_warms_up_and_ends_at_zero(hand, batch):
+    """``train.schedule``: the real Trainer steps the rate per optimiser step (warm-up, half cosine to 0)."""
+    from hands.papers.modelloss.module import lr_factor
+
+    _, skeleton, sog = hand
+    loader = torch.utils.data.DataLoader([batch] * 2, batch_size=None)
+    rates = {}
+    for schedule in ("cosine", "constant"):
+        L.seed_everything(0, verbose=False)
+        cfg = small_config("proposed")
+        cfg["train"].update(steps=6, warmup_steps=2, lr=1e-3, schedule=schedule)
+        mod = ModelLossModule(cfg, skeleton, sog)
+        seen: list[float] = []
+
+        class Rate(L.Callback):
+            def __init__(self, out: list[float]) -> None:
+                self.out = out
+
+            def on_train_batch_start(self, trainer, pl_module, b, i):
+                self.out.append(trainer.optimizers[0].param_groups[0]["lr"])
+
+        trainer = L.Trainer(
+            max_steps=6, accelerator="cpu", logger=False, enable_checkpointing=False, enable_progress_bar=False,
+            enable_model_summary=False, callbacks=[Rate(seen)],
+        )  # fmt: skip
+        trainer.fit(mod, loader)
+        rates[schedule] = seen
+    expected = [1e-3 * lr_factor(s, 6, 2) for s in range(6)]
+    assert rates["cosine"] == pytest.approx(expected)
+    assert rates["cosine"][0] == pytest.approx(5e-4) and rates["cosine"][2] == pytest.approx(1e-3)
+    assert rates["cosine"][-1] < 1.5e-4 and lr_factor(6, 6, 2) == 0.0
+    assert rates["constant"] == pytest.approx([1e-3] * 6)
+    with pytest.raises(ValueError, match="schedule"):
+        cfg["train"]["schedule"] = "step"
+        ModelLossModule(cfg, skeleton, sog)
 
 
 def test_trainer_logs_terms_and_switch_off(hand, batch):
@@ -222,7 +278,7 @@ def test_deterministic_weights(hand, batch):
     def run():
         L.seed_everything(7, verbose=False)
         mod = ModelLossModule(small_config("proposed"), skeleton, sog)
-        opt = mod.configure_optimizers()
+        opt = mod.configure_optimizers()["optimizer"]
         for _ in range(3):
             loss = mod.total_loss(mod.loss_terms(batch))
             opt.zero_grad()

@@ -16,12 +16,13 @@ Bump the generator's version whenever its output changes: the fingerprint change
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
 import threading
 from collections import OrderedDict
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -160,6 +161,26 @@ def _memory_limit() -> int:
 MEMORY = MemoryCache(_memory_limit())
 
 
+@contextlib.contextmanager
+def _building(path: Path) -> Iterator[None]:
+    """Hold ``<path>.lock`` (``flock``, exclusive) while a dataset file is read or built, so that two processes
+    needing the same missing dataset build it once. Without a writable folder or ``fcntl``: no lock."""
+    try:
+        import fcntl
+
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fh = open(path.with_name(path.name + ".lock"), "a")
+    except (ImportError, OSError):
+        yield
+        return
+    with fh:
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
+
+
 def cached(
     cache_dir: str | Path | None,
     fp: str,
@@ -191,14 +212,15 @@ def cached(
     value = None
     if cache_dir is not None:
         path = Path(cache_dir) / f"{fp}.npz"
-        if path.is_file():
-            try:
-                value = load(read_npz(path, required, fp), fp)
-            except (DataError, ValueError, KeyError):
-                value = None  # corrupt or stale: regenerate below
-        if value is None:
-            value = build()
-            write_npz(path, save(value), fp)
+        with _building(path):  # processes sharing the cache (``--jobs``) build a dataset once; the others wait
+            if path.is_file():
+                try:
+                    value = load(read_npz(path, required, fp), fp)
+                except (DataError, ValueError, KeyError):
+                    value = None  # corrupt or stale: regenerate below
+            if value is None:
+                value = build()
+                write_npz(path, save(value), fp)
     else:
         value = build()
     if memory is not None:

@@ -13,6 +13,13 @@ user-data fingerprint with ``--data``), the hand-model id, and the code fingerpr
 (:func:`hands.harness.project.code_fingerprint`: the paper's package and the shared modules it runs). A row is
 reused only if all of them are unchanged; ``hands reproduce --dry-run`` says for each row why it is reused or
 computed.
+
+**Parallel rows** (``--jobs N``, or the profile's ``jobs``): the command starts N - 1 worker processes of itself
+(``--worker``) on the same store and splits the machine's cores between the N processes (torch threads). Every
+process first trains the rows that nobody has claimed yet (the claims make each row train once), then this process
+builds the tables from the finished runs, as a later invocation would reuse them. A worker writes no table and
+no table run; its row runs are top-level runs tagged ``hands.worker``. Small convolutional networks use two CPU
+cores poorly (1.3x for 2 threads here), so two one-thread trainings at once finish about 1.5x sooner.
 """
 
 from __future__ import annotations
@@ -23,6 +30,8 @@ import math
 import os
 import re
 import signal
+import subprocess
+import sys
 import tempfile
 import threading
 import time
@@ -80,6 +89,9 @@ class Options:
     dry_run: bool = False
     force: bool = False
     command: str = ""
+    jobs: int | None = None
+    worker: bool = False
+    argv: list[str] = field(default_factory=list)
 
 
 @dataclass
@@ -159,6 +171,7 @@ class Session:
     heartbeat: Any
     computed: dict[str, RunRecord] = field(default_factory=dict)
     signum: int | None = None
+    started: float = field(default_factory=time.time)
 
 
 class _Wait:
@@ -462,8 +475,18 @@ def reproduce(project: Project, opts: Options, console=None) -> int:
                     project, opts, tracker, uri, hm_source, hm_id, commit, dirty, versions, common_tags,
                     Path(scratch), heartbeat,
                 )  # fmt: skip
+                if opts.worker:
+                    session.started = float(os.environ.get(_T0_ENV, session.started))
+                    session.common_tags["hands.worker"] = "true"
                 try:
-                    return _reproduce_plans(session, plans, console)
+                    if opts.worker:
+                        return _work(session, plans)
+                    jobs = _jobs(opts, plans)
+                    if jobs == 1:
+                        return _reproduce_plans(session, plans, console)
+                    with _workers(session, jobs, console):
+                        _work(session, plans)
+                        return _reproduce_plans(session, plans, console)
                 finally:
                     heartbeat.stop()
         except KeyboardInterrupt:
@@ -475,6 +498,108 @@ def reproduce(project: Project, opts: Options, console=None) -> int:
             if err is None:
                 raise
             raise err from None
+
+
+_T0_ENV = "HANDS_INVOCATION_T0"  # the parent's start time, so workers under --force reuse rows computed since
+
+
+def _jobs(opts: Options, plans: list[TablePlan]) -> int:
+    """Processes that train rows at once: ``--jobs``, else the largest ``jobs`` of the plans' profiles, capped at
+    the CPU cores (a spec cannot ask a 1-core machine for 2), and at the rows that may need training."""
+    rows = sum(1 for p in plans for i in p.items if i.selected)
+    if opts.jobs is not None:
+        return max(1, min(opts.jobs, rows))
+    wanted = max((p.spec.profiles[opts.profile].jobs for p in plans), default=1)
+    return max(1, min(wanted, os.cpu_count() or 1, rows))
+
+
+def _threads(jobs: int) -> int:
+    """Torch threads per process when ``jobs`` processes share the machine's cores."""
+    return max(1, (os.cpu_count() or 1) // jobs)
+
+
+@contextlib.contextmanager
+def _workers(s: Session, jobs: int, console) -> Iterator[None]:
+    """Start ``jobs - 1`` worker processes of this command (``--worker``), set this process's torch threads to its
+    share of the cores, and wait for the workers at the end (terminate them if this process is interrupted).
+
+    A worker's output goes to ``.hands/logs/worker-<n>.log``. A worker that fails leaves its rows to this process
+    (their claims die with it), so the tables are complete either way.
+    """
+    import torch
+
+    threads = _threads(jobs)
+    previous = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    env = {
+        **os.environ,
+        _T0_ENV: f"{s.started:.3f}",
+        "OMP_NUM_THREADS": str(threads),
+        "MKL_NUM_THREADS": str(threads),
+    }
+    if s.opts.tracking_uri is None:
+        env["MLFLOW_TRACKING_URI"] = s.uri  # the same store, whatever the workers' environment says
+    logs = s.project.state / "logs"
+    logs.mkdir(parents=True, exist_ok=True)
+    argv = [a for a in s.opts.argv if a != "--worker"]
+    procs: list[tuple[subprocess.Popen, Path]] = []
+    try:
+        for n in range(1, jobs):
+            log = logs / f"worker-{n}.log"
+            with open(log, "w") as out:
+                cmd = [sys.executable, "-m", "hands", *argv, "--worker"]
+                procs.append((subprocess.Popen(cmd, env=env, stdout=out, stderr=subprocess.STDOUT), log))
+        console.print(
+            f"{jobs} processes train rows at once ({threads} torch thread{'s' * (threads > 1)} each); "
+            f"worker logs: {display_path(logs)}",
+            highlight=False,
+            soft_wrap=True,
+        )
+        yield
+        for proc, log in procs:
+            if proc.wait() != 0:
+                console.print(f"worker {proc.pid} exited with {proc.returncode}: see {display_path(log)}")
+    finally:
+        torch.set_num_threads(previous)
+        for proc, _ in procs:
+            if proc.poll() is None:
+                proc.terminate()
+        for proc, _ in procs:
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                proc.wait(timeout=60)
+
+
+def _work(s: Session, plans: list[TablePlan]) -> int:
+    """Train every selected row that no process has finished or claimed (the workers' loop, and the parent's first
+    pass under ``--jobs``); its runs have no table parent. Returns 1 if a row failed, else 0."""
+    if s.opts.worker:
+        import torch
+
+        torch.set_num_threads(int(os.environ.get("OMP_NUM_THREADS", "0") or 0) or torch.get_num_threads())
+    failed = 0
+    for plan in plans:
+        for item in plan.items:
+            if not item.selected or item.config_hash in s.computed:
+                continue
+            exp = experiment_name(item.spec)
+            if _found(s, item) is not None:
+                continue
+            tags = {**_row_tags(s, item), "hands.origin": "computed"}
+            run_id = s.tracker.claim(exp, f"{item.row.name} · seed {item.seed}", tags, None, item.config_hash)
+            if run_id is None:  # another process trains it
+                continue
+            record = _compute(s, item, None, run_id)
+            s.computed[item.config_hash] = record
+            failed |= record.status == "failed"
+    return int(failed)
+
+
+def _found(s: Session, item: Item):
+    """The finished run to reuse for ``item``: any, or under ``--force`` one computed during this invocation."""
+    found = s.tracker.find_reusable(experiment_name(item.spec), item.config_hash)
+    if found is not None and s.opts.force and found.info.start_time < s.started * 1000:
+        return None
+    return found
 
 
 def _reproduce_plans(s: Session, plans: list[TablePlan], console) -> int:
@@ -615,8 +740,10 @@ def _run_item(s: Session, item: Item, parent: str) -> RunRecord | _Wait | None:
     """Reuse, compute, or (another process computes it) :data:`WAIT` for one item; None if unselected and new."""
     exp = experiment_name(item.spec)
     source: RunRecord | None = s.computed.get(item.config_hash)
-    if source is None and (not s.opts.force or not item.selected):
-        found = s.tracker.find_reusable(exp, item.config_hash)
+    if source is None:
+        found = s.tracker.find_reusable(exp, item.config_hash) if not s.opts.force or not item.selected else None
+        if found is None and s.opts.force and item.selected:
+            found = _found(s, item)  # computed by a worker of this invocation
         if found is not None:
             source = _record_from_run(found, s.tracker, item.seed, s.scratch)
     if source is not None and source.status == "finished":
@@ -698,7 +825,7 @@ def _seed_everything(seed: int) -> None:
     torch.manual_seed(seed)
 
 
-def _compute(s: Session, item: Item, parent: str, run_id: str) -> RunRecord:
+def _compute(s: Session, item: Item, parent: str | None, run_id: str) -> RunRecord:
     """Train and evaluate one item in its (claimed) child run ``run_id``; a failing row becomes a FAILED record.
 
     Raises:

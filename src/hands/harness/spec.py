@@ -33,6 +33,8 @@ from hands.registry import Paper, get_paper
 PROFILES = ("tiny", "smoke", "full", "paper")  # increasing budget: a table is never replaced by a lower profile's
 #: Profiles every spec must define; ``paper`` (the thesis's own scale, for a GPU) is optional.
 REQUIRED_PROFILES = ("tiny", "smoke", "full")
+#: The most rows a profile may train at once (``jobs``; ``--jobs`` has the same limit).
+MAX_JOBS = 64
 #: The most seeds a profile or ``--seeds`` may ask for (every seed trains every row once).
 MAX_SEEDS = 100
 
@@ -77,9 +79,13 @@ class Row:
 
 @dataclass(frozen=True)
 class Profile:
+    """A budget of a spec: seeds, config overrides and ``jobs`` (rows trained at once, see ``hands reproduce
+    --jobs``; capped at the machine's cores when it comes from the spec)."""
+
     name: str
     seeds: int
     overrides: dict[str, Any]
+    jobs: int = 1
 
 
 @dataclass(frozen=True)
@@ -312,11 +318,12 @@ def load_spec(path: str | Path) -> Spec:
     )
     for name in (p for p in PROFILES if p in praw):
         key = f"profiles.{name}"
-        p = ck.mapping(praw[name], key, ("seeds",), ("overrides",))
+        p = ck.mapping(praw[name], key, ("seeds",), ("overrides", "jobs"))
         profiles[name] = Profile(
             name=name,
             seeds=ck.integer(p["seeds"], f"{key}.seeds", minimum=1, maximum=MAX_SEEDS),
             overrides=checked(p.get("overrides"), f"{key}.overrides", base),
+            jobs=ck.integer(p.get("jobs", 1), f"{key}.jobs", minimum=1, maximum=MAX_JOBS),
         )
 
     row_names = {r.name for r in rows}

@@ -174,6 +174,15 @@ def augmentation_rotation(K: np.ndarray, centre: np.ndarray, aug: Augmentation) 
     return r_shift @ r_roll
 
 
+@functools.lru_cache(maxsize=4)
+def _pixel_grid(h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
+    """Flat float64 pixel-centre coordinates ``(u, v)`` of an ``h x w`` image, row-major (read-only, cached)."""
+    vs, us = np.mgrid[0:h, 0:w]
+    u, v = us.ravel().astype(np.float64), vs.ravel().astype(np.float64)
+    u.flags.writeable = v.flags.writeable = False
+    return u, v
+
+
 def augment_frame(
     depth_mm: np.ndarray,
     K: np.ndarray,
@@ -204,17 +213,19 @@ def augment_frame(
     h, w = depth_mm.shape
     R = augmentation_rotation(K, centre, aug)
     K_inv = np.linalg.inv(K)
-    vs, us = np.mgrid[0:h, 0:w]
-    pix = np.stack([us.ravel(), vs.ravel(), np.ones(h * w)], axis=1).astype(np.float64)
-    src = pix @ (K @ R.T @ K_inv).T  # homography of the inverse rotation, row vectors
+    us, vs = _pixel_grid(h, w)
+    H = K @ R.T @ K_inv  # homography of the inverse rotation: source pixel of each output pixel
+    sx = H[0, 0] * us + H[0, 1] * vs + H[0, 2]
+    sy = H[1, 0] * us + H[1, 1] * vs + H[1, 2]
+    sz = H[2, 0] * us + H[2, 1] * vs + H[2, 2]
     with np.errstate(divide="ignore", invalid="ignore"):
-        col = np.rint(src[:, 0] / src[:, 2])
-        row = np.rint(src[:, 1] / src[:, 2])
-    ok = (src[:, 2] > 0) & (col >= 0) & (col < w) & (row >= 0) & (row < h)
+        col = np.rint(sx / sz)
+        row = np.rint(sy / sz)
+    ok = (sz > 0) & (col >= 0) & (col < w) & (row >= 0) & (row < h)
     col_i, row_i = np.where(ok, col, 0).astype(np.int64), np.where(ok, row, 0).astype(np.int64)
     d_src = np.where(ok, depth_mm[row_i, col_i].astype(np.float64), 0.0)
-    x_src = np.stack([col_i, row_i, np.ones_like(col_i)], axis=1) @ K_inv.T * d_src[:, None]
-    z_new = (x_src @ R.T)[:, 2]
+    m = R[2] @ K_inv  # new depth of the source point d K^-1 p: (R d K^-1 p)_z = d (R_z K^-1) p
+    z_new = d_src * (m[0] * col_i + m[1] * row_i + m[2])
     d_mm = np.where(d_src > 0, z_new, 0.0).reshape(h, w)
     new_centre = np.asarray(centre, np.float64) * (1.0 - aug.depth_offset_mm / (centre[2] * 1000.0))
     d_norm = normalize_depth(d_mm, new_centre[2] * 1000.0, CUBE_MM)

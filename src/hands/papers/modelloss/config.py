@@ -33,6 +33,7 @@ MODEL = {
     #                        "direct": encoder -> 21 x 3 keypoints (Oberweger / Baek / Ge family)
     #                        "ground_truth": no network, the true labels (Table 4.2 Ground Truth row)
     "width": 64,  # base channels of the ResNet-18-style encoder (64 = ResNet-18)
+    "input_px": 128,  # side of the image the encoder sees (128 = the thesis's crop; smaller: area-resampled)
     "supervision": "lab6",  # "lab6": wrist + 5 fingertips labelled; "all21": every keypoint labelled
     "rotation": "6d",  # global rotation head, relative to network.default_rotation: "6d" (DESIGN.md: 6D for
     #                    networks; learns faster here) or "euler" (the thesis' 3 Euler angles)
@@ -54,6 +55,8 @@ TRAIN = {
     "steps": 2000,
     "batch_size": 16,
     "lr": 1e-3,  # Adam; the thesis used 1e-5 with an ImageNet-pretrained encoder, we train from scratch
+    "schedule": "cosine",  # "cosine": linear warm-up, then half-cosine decay to 0 at `steps`; "constant" (module.py)
+    "warmup_steps": 100,  # linear warm-up steps of the cosine schedule (capped below `steps`)
     "augment": True,
     "quadtree_threshold_mm": 20.0,  # c of section 4.2.2
     "n_image_gaussians": 2048,  # cap on image Gaussians per frame (NYU-like crops have <= ~600 cells: all kept)
@@ -88,6 +91,7 @@ RANGES = {
     "data.aug_depth_mm": "[0, inf)",
     "model.method": ("proposed", "kinematic", "direct", "ground_truth"),
     "model.width": "[1, inf)",
+    "model.input_px": "[16, 128]",
     "model.supervision": ("lab6", "all21"),
     "model.rotation": ("6d", "euler"),
     "loss.dissim": "[0, inf)",
@@ -99,6 +103,8 @@ RANGES = {
     "train.steps": "[1, inf)",
     "train.batch_size": "[1, inf)",
     "train.lr": "(0, inf)",
+    "train.schedule": ("cosine", "constant"),
+    "train.warmup_steps": "[0, inf)",
     "train.quadtree_threshold_mm": "(0, inf)",
     "train.n_image_gaussians": "[1, inf)",
     "eval.pcf_max_mm": "(0, inf)",

@@ -20,6 +20,9 @@ Supervision (``model.supervision``): ``"lab6"`` uses the batch's labels on the w
 
 Optimisation: Adam with ``train.lr``. The thesis fine-tuned an ImageNet-pretrained ResNet-18 with 1e-5; this
 encoder is trained from scratch, for which 1e-3 (the default of ``config.TRAIN``) is the usual Adam rate.
+``train.schedule`` (the thesis gives none): ``"cosine"`` (default) warms the rate up linearly over the first
+``train.warmup_steps`` steps and then decays it along a half cosine to 0 at ``train.steps`` (:func:`lr_factor`), so
+that a short budget ends converged rather than at a noisy constant rate; ``"constant"`` keeps ``train.lr``.
 
 The batch contract (``hands.papers.modelloss.batches``): ``depth (B, 1, 128, 128)`` in [-1, 1], ``K (B, 3, 3)`` crop
 intrinsics, ``centre (B, 3)`` m, ``keypoints (B, 21, 3)`` m, ``label3d``/``label2d (B, 21)`` bool,
@@ -31,6 +34,7 @@ intrinsics, ``centre (B, 3)`` m, ``keypoints (B, 21, 3)`` m, ``label3d``/``label
 from __future__ import annotations
 
 import copy
+import math
 from typing import Any
 
 import lightning as L
@@ -44,7 +48,7 @@ from hands.papers.modelloss import config as cfg
 from hands.papers.modelloss import losses
 from hands.papers.modelloss.network import METHODS, ModelLossNet, decode_hand
 
-__all__ = ["TERMS", "ModelLossModule", "resolve_config"]
+__all__ = ["TERMS", "ModelLossModule", "lr_factor", "resolve_config"]
 
 #: energy terms of Eq. 4.3 in logging order; config key in ``loss`` -> logged name
 TERMS = {
@@ -60,6 +64,30 @@ _METHOD_TERMS = {
     "direct": ("joint",),
 }
 SUPERVISIONS = ("lab6", "all21")
+SCHEDULES = ("cosine", "constant")
+
+
+def lr_factor(step: int, steps: int, warmup: int, schedule: str = "cosine") -> float:
+    """The learning-rate multiplier at optimiser step ``step`` (0-based) of ``steps``.
+
+    ``"cosine"``: ``(step + 1) / warmup`` during the first ``warmup`` steps, then
+    ``0.5 (1 + cos(pi (step - warmup) / (steps - warmup)))`` (1 at the end of the warm-up, 0 at ``steps``);
+    ``"constant"``: 1.
+
+    >>> [round(lr_factor(s, 10, 2), 3) for s in (0, 1, 2, 6, 10)]
+    [0.5, 1.0, 1.0, 0.5, 0.0]
+    >>> lr_factor(5, 10, 2, "constant")
+    1.0
+    """
+    if schedule == "constant":
+        return 1.0
+    if schedule != "cosine":
+        raise ValueError(f"train.schedule must be one of {SCHEDULES}, got {schedule!r}")
+    warmup = max(0, min(int(warmup), steps - 1))
+    if step < warmup:
+        return (step + 1) / warmup
+    span = max(1, steps - warmup)
+    return 0.5 * (1.0 + math.cos(math.pi * min(1.0, (step - warmup) / span)))
 
 
 def resolve_config(config: dict[str, Any]) -> dict[str, dict[str, Any]]:
@@ -108,9 +136,16 @@ class ModelLossModule(L.LightningModule):
         self.slack_mm = float(c["loss"]["slack_mm"])
         self.collision_radius = float(c["loss"]["collision_radius"])
         self.lr = float(c["train"]["lr"])
+        self.schedule = str(c["train"].get("schedule", "cosine"))
+        if self.schedule not in SCHEDULES:
+            raise ValueError(f"train.schedule must be one of {SCHEDULES}, got {self.schedule!r}")
+        self.steps = int(c["train"]["steps"])
+        self.warmup = int(c["train"].get("warmup_steps", 0))
         self.skeleton = skeleton
         self.sog = sog
-        self.net = ModelLossNet(skeleton, method, int(c["model"]["width"]), str(c["model"]["rotation"]))
+        self.net = ModelLossNet(
+            skeleton, method, int(c["model"]["width"]), str(c["model"]["rotation"]), int(c["model"]["input_px"])
+        )
         self.register_buffer("pair_mask", losses.collision_pair_mask(sog.bone_index), persistent=False)
         sup = torch.zeros(21, dtype=torch.bool)
         sup[list(LAB_6) if supervision == "lab6" else slice(None)] = True
@@ -197,9 +232,13 @@ class ModelLossModule(L.LightningModule):
             self.log("train/labelled_mm", (err * lab).sum() / lab.sum().clamp_min(1), batch_size=bsz)
         return loss
 
-    def configure_optimizers(self) -> torch.optim.Optimizer:
-        """Adam (Kingma & Ba, 2015) with ``train.lr`` over the network parameters."""
-        return torch.optim.Adam(self.net.parameters(), lr=self.lr)
+    def configure_optimizers(self) -> dict[str, Any]:
+        """Adam (Kingma & Ba, 2015) with ``train.lr`` over the network parameters, scaled per step by
+        :func:`lr_factor` (``train.schedule``, ``train.warmup_steps``, ``train.steps``)."""
+        opt = torch.optim.Adam(self.net.parameters(), lr=self.lr)
+        steps, warmup, schedule = self.steps, self.warmup, self.schedule
+        sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda step: lr_factor(step, steps, warmup, schedule))
+        return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "step", "frequency": 1}}
 
     def predict_step(self, batch: dict[str, Tensor], batch_idx: int = 0) -> dict[str, Tensor | None]:
         """:meth:`predict` for ``Trainer.predict``."""

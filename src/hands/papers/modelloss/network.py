@@ -170,10 +170,18 @@ class ModelLossNet(nn.Module):
         method: ``"proposed"`` / ``"kinematic"`` (pose + bone-PCA code) or ``"direct"`` (21 x 3 keypoints).
         width: encoder base channels.
         rotation: ``"6d"`` or ``"euler"`` (thesis); only for the kinematic methods.
+        input_px: side of the image the encoder sees: the ``(B, 1, H, W)`` crop is area-resampled to
+            ``input_px x input_px`` first when its side differs (128 = the thesis's crop, no resampling; 64 makes
+            the encoder ~3x cheaper on a CPU, for the ``full`` profile). The loss still sees the full crop.
     """
 
-    def __init__(self, skeleton: Skeleton, method: str = "proposed", width: int = 64, rotation: str = "6d") -> None:
+    def __init__(
+        self, skeleton: Skeleton, method: str = "proposed", width: int = 64, rotation: str = "6d", input_px: int = 128
+    ) -> None:
         super().__init__()
+        if input_px < 16:
+            raise ValueError(f"input_px must be >= 16, got {input_px}")
+        self.input_px = int(input_px)
         if method not in METHODS:
             raise ValueError(f"method must be one of {METHODS}, got {method!r}")
         if rotation not in ROTATIONS:
@@ -218,6 +226,8 @@ class ModelLossNet(nn.Module):
             raise ValueError(f"depth must be (B, 1, H, W), got {tuple(depth.shape)}")
         if centre.shape != (depth.shape[0], 3):
             raise ValueError(f"centre must be ({depth.shape[0]}, 3), got {tuple(centre.shape)}")
+        if depth.shape[-2:] != (self.input_px, self.input_px):
+            depth = nn.functional.interpolate(depth, size=(self.input_px, self.input_px), mode="area")
         out = self.head(self.encoder(depth))
         if self.method == "direct":
             return {"keypoints": centre[:, None] + TRANSLATION_UNIT_M * out.reshape(-1, 21, 3)}
