@@ -52,7 +52,10 @@ def test_two_jobs_split_the_rows_and_train_each_once(toy_project):
     md = (toy_project / "tables" / "tiny" / "table-T.1.md").read_text()
     for name in ("Full", "Small", "Slow lr"):
         assert f"| {name} |" in md
-    assert (toy_project / ".hands" / "logs" / "worker-1.log").exists()
+    # one progress line per computed row, from whichever process trained it (the worker's go to its log)
+    log = (toy_project / ".hands" / "logs" / "worker-1.log").read_text()
+    lines = [x for x in (proc.stderr + log).splitlines() if ": computed in " in x]
+    assert len(lines) == 6 and all(x.startswith("table T.1 · ") for x in lines), proc.stderr + log
 
     # --force under --jobs: every row is recomputed exactly once more, by one of the processes
     proc = _reproduce(toy_project, "--jobs", "2", "--force")

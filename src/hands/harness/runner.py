@@ -480,12 +480,12 @@ def reproduce(project: Project, opts: Options, console=None) -> int:
                     session.common_tags["hands.worker"] = "true"
                 try:
                     if opts.worker:
-                        return _work(session, plans)
+                        return _work(session, plans, console)
                     jobs = _jobs(opts, plans)
                     if jobs == 1:
                         return _reproduce_plans(session, plans, console)
                     with _workers(session, jobs, console):
-                        _work(session, plans)
+                        _work(session, plans, console)
                         return _reproduce_plans(session, plans, console)
                 finally:
                     heartbeat.stop()
@@ -569,7 +569,7 @@ def _workers(s: Session, jobs: int, console) -> Iterator[None]:
                 proc.wait(timeout=60)
 
 
-def _work(s: Session, plans: list[TablePlan]) -> int:
+def _work(s: Session, plans: list[TablePlan], console=None) -> int:
     """Train every selected row that no process has finished or claimed (the workers' loop, and the parent's first
     pass under ``--jobs``); its runs have no table parent. Returns 1 if a row failed, else 0."""
     if s.opts.worker:
@@ -588,9 +588,19 @@ def _work(s: Session, plans: list[TablePlan]) -> int:
             run_id = s.tracker.claim(exp, f"{item.row.name} · seed {item.seed}", tags, None, item.config_hash)
             if run_id is None:  # another process trains it
                 continue
+            started = time.time()
             record = _compute(s, item, None, run_id)
             s.computed[item.config_hash] = record
             failed |= record.status == "failed"
+            if console is not None:  # one plain line per row: the tables' progress bar comes only afterwards
+                what = "computed" if record.status == "finished" else f"FAILED ({record.error})"
+                console.print(
+                    f"table {item.spec.table} · {item.row.name} · seed {item.seed}: {what} in "
+                    f"{time.time() - started:.0f} s (pid {os.getpid()}) · elapsed "
+                    f"{(time.time() - s.started) / 60:.1f} min",
+                    highlight=False,
+                    soft_wrap=True,
+                )
     return int(failed)
 
 
