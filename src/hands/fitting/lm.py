@@ -1,0 +1,345 @@
+"""Batched Levenberg-Marquardt least squares (thesis Sec. 5.3, Eq. 5.13: 10 LM iterations per frame).
+
+Solves ``B`` independent nonlinear least-squares problems at once,
+
+    minimise over x_b:  cost_b = 1/2 sum_i w_bi r_bi(x_b)^2,    b = 0..B-1,
+
+with one call of the user's batched residual function per trial point and one (batched) Jacobian per
+accepted step. Nothing loops over the batch in Python; the only Python loop is over iterations.
+
+Algorithm (per problem, all problems in lock-step):
+
+1. ``J``, ``r`` at ``x``; ``A = J^T J``, ``g = J^T r`` (weights folded in as ``sqrt(w) r``, ``sqrt(w) J``).
+2. Damped normal equations ``(A + lambda D) dx = -g`` with ``D = diag(A)`` (``mode="marquardt"``; like
+   MINPACK, ``D`` keeps the running maximum of ``diag(A)`` over the iterations so that it never shrinks to 0)
+   or ``D = I`` (``mode="levenberg"``), solved by batched Cholesky (``torch.linalg.cholesky_ex``). A problem
+   whose matrix is not numerically positive definite gets ``lambda *= 10`` and is factorised again (up to
+   ``_CHOL_RETRIES`` times; after that its step counts as rejected).
+3. Gain ratio ``rho = (cost(x) - cost(x + dx)) / (L(0) - L(dx))`` with the linear model's predicted reduction
+   ``L(0) - L(dx) = 1/2 dx^T (lambda D dx - g)``. Nielsen's damping update (Madsen, Nielsen & Tingleff 2004,
+   "Methods for non-linear least squares problems", Alg. 3.16): ``rho > 0``: accept,
+   ``lambda *= max(1/3, 1 - (2 rho - 1)^3)``, ``nu = 2``; otherwise reject (``x`` unchanged),
+   ``lambda *= nu``, ``nu *= 2``. A trial point whose residuals are not finite is rejected.
+4. Per-problem stopping (then that problem is frozen while the others go on): ``max|g| <= gtol`` (status 1),
+   an accepted step with ``cost_old - cost_new <= ftol * cost_old`` (status 2) or
+   ``||dx|| <= xtol (||x|| + xtol)`` (status 3), or ``lambda > max_damping`` (status 4: no step reduces the
+   cost any more). Status 0: the iteration budget ran out first.
+
+Jacobians: an analytic callable, or ``torch.func`` on the batched residual function itself. Because problem
+``b``'s residuals depend only on ``x_b``, the Jacobian of the batched function is block diagonal, so one
+one-hot tangent per parameter, the same for every problem, gives column ``p`` of every problem's Jacobian at
+once: ``"forward"`` = ``vmap`` over the free parameters of ``torch.func.jvp`` (``P`` batched forward passes,
+best when ``P <= R``), ``"reverse"`` = ``vmap`` over the residuals of ``torch.func.vjp`` (best when ``R < P``).
+This is why ``residual_fn`` must keep the problems independent (no mixing across the batch dimension, e.g. no
+batch norm, no ``x.sum()`` over problems).
+
+Example (two problems, y = a exp(b t), different data per problem):
+    >>> import torch
+    >>> t = torch.linspace(0, 1, 20, dtype=torch.float64)
+    >>> true = torch.tensor([[2.0, -1.0], [0.5, 0.7]], dtype=torch.float64)
+    >>> y = true[:, :1] * torch.exp(true[:, 1:] * t)
+    >>> res = solve(lambda x: x[:, :1] * torch.exp(x[:, 1:] * t) - y, torch.ones(2, 2, dtype=torch.float64),
+    ...             iterations=50)
+    >>> torch.allclose(res.x, true), res.converged.tolist()
+    (True, [True, True])
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+__all__ = ["LMResult", "solve", "STATUS"]
+
+MODES = ("marquardt", "levenberg")
+JACOBIANS = ("auto", "forward", "reverse")
+STATUS = {0: "iteration budget exhausted", 1: "gtol", 2: "ftol", 3: "xtol", 4: "stalled (lambda > max_damping)"}
+_CHOL_RETRIES = 8
+
+
+@dataclass
+class LMResult:
+    """Result of :func:`solve` (tensors detached, on ``x0``'s device, ``x0``'s float dtype unless noted).
+
+    Attributes:
+        x: ``(B, P)`` solution (the last accepted point of every problem).
+        cost: ``(B,)`` ``1/2 sum_i w_i r_i(x)^2`` at ``x`` (same convention as ``scipy.optimize.least_squares``).
+        iterations: ``(B,)`` long, LM iterations each problem took (one factorisation + one trial point each).
+        converged: ``(B,)`` bool, ``status > 0``.
+        status: ``(B,)`` long, the stopping reason, see :data:`STATUS`.
+        damping: ``(B,)`` final ``lambda``.
+        history_cost: ``(N + 1, B)`` cost at the start and after each of the ``N`` iterations run (a rejected
+            or frozen problem repeats its cost; never increases).
+        history_damping: ``(N + 1, B)`` ``lambda`` at the same moments.
+        history_accepted: ``(N, B)`` bool, whether iteration ``k`` accepted problem ``b``'s step.
+        n_residual_evals: calls of ``residual_fn`` (batched calls; Jacobians by ``torch.func`` not counted).
+        n_jacobian_evals: batched Jacobian evaluations.
+    """
+
+    x: Tensor
+    cost: Tensor
+    iterations: Tensor
+    converged: Tensor
+    status: Tensor
+    damping: Tensor
+    history_cost: Tensor
+    history_damping: Tensor
+    history_accepted: Tensor
+    n_residual_evals: int
+    n_jacobian_evals: int
+
+
+def _check_residual(r: object, b: int, dtype: torch.dtype, what: str) -> Tensor:
+    if not isinstance(r, Tensor):
+        raise ValueError(f"lm.solve: {what} must return a torch.Tensor, got {type(r).__name__}")
+    if r.dim() != 2 or r.shape[0] != b or r.shape[1] == 0:
+        raise ValueError(f"lm.solve: {what} must return (B, R) = ({b}, R>0), got {tuple(r.shape)}")
+    if r.dtype != dtype:
+        raise ValueError(f"lm.solve: {what} returned {r.dtype}, expected x0's dtype {dtype}")
+    return r
+
+
+def _broadcast_rows(t: Tensor | None, b: int, n: int, name: str, dtype: torch.dtype, device) -> Tensor | None:
+    """``(n,)`` or ``(B, n)`` -> ``(B, n)``; ``None`` stays ``None``."""
+    if t is None:
+        return None
+    t = torch.as_tensor(t, device=device)
+    if t.shape == (n,):
+        t = t.expand(b, n)
+    if t.shape != (b, n):
+        raise ValueError(f"lm.solve: {name} must be ({n},) or ({b}, {n}), got {tuple(t.shape)}")
+    return t.to(dtype)
+
+
+def _jacobian_forward(fn: Callable[[Tensor], Tensor], x: Tensor, cols: Tensor, chunk: int | None) -> Tensor:
+    """``(B, R, P)`` Jacobian from one batched ``jvp`` per free column (other columns 0)."""
+    from torch.func import jvp, vmap
+
+    b, p = x.shape
+    k = cols.numel()
+    tangents = torch.zeros(k, b, p, dtype=x.dtype, device=x.device)
+    tangents[torch.arange(k, device=x.device), :, cols] = 1.0
+    cols_jac = vmap(lambda v: jvp(fn, (x,), (v,))[1], chunk_size=chunk)(tangents)  # (K, B, R)
+    jac = torch.zeros(b, cols_jac.shape[2], p, dtype=x.dtype, device=x.device)
+    jac[:, :, cols] = cols_jac.permute(1, 2, 0)
+    return jac
+
+
+def _jacobian_reverse(fn: Callable[[Tensor], Tensor], x: Tensor, n_res: int, chunk: int | None) -> Tensor:
+    """``(B, R, P)`` Jacobian from one batched ``vjp`` per residual."""
+    from torch.func import vjp, vmap
+
+    b = x.shape[0]
+    _, pullback = vjp(fn, x)
+    eye = torch.eye(n_res, dtype=x.dtype, device=x.device)[:, None, :].expand(n_res, b, n_res)
+    (rows,) = vmap(pullback, chunk_size=chunk)(eye)  # (R, B, P)
+    return rows.permute(1, 0, 2)
+
+
+def solve(
+    residual_fn: Callable[[Tensor], Tensor],
+    x0: Tensor,
+    *,
+    jacobian: str | Callable[[Tensor], Tensor] = "auto",
+    iterations: int = 10,
+    damping: float = 1e-3,
+    mode: str = "marquardt",
+    fixed: Tensor | None = None,
+    weights: Tensor | None = None,
+    ftol: float = 1e-10,
+    xtol: float = 1e-10,
+    gtol: float = 0.0,
+    max_damping: float = 1e16,
+    jacobian_chunk_size: int | None = None,
+) -> LMResult:
+    """Minimise ``1/2 sum_i w_i r_i(x)^2`` for ``B`` independent problems by Levenberg-Marquardt.
+
+    Args:
+        residual_fn: ``x (B, P) -> r (B, R)``, same dtype and device as ``x``; row ``b`` of ``r`` must depend
+            only on row ``b`` of ``x``. Units are the caller's (a residual's unit is that of its ``sqrt`` weight
+            times its term). Must be traceable by ``torch.func`` unless ``jacobian`` is a callable.
+        x0: ``(B, P)`` float32 or float64 starting points (CPU or GPU; everything stays on its device).
+        jacobian: ``"auto"`` (``"forward"`` when the free parameters are at most ``R``, else ``"reverse"``),
+            ``"forward"``, ``"reverse"`` (``torch.func``), or a callable ``x (B, P) -> J (B, R, P)`` with
+            ``J[b, i, p] = d r[b, i] / d x[b, p]`` of the unweighted residuals.
+        iterations: maximum LM iterations ``N >= 0`` (the thesis uses 10 per frame).
+        damping: initial ``lambda > 0`` (relative to ``diag(J^T J)`` in Marquardt mode).
+        mode: ``"marquardt"`` (``D = diag(J^T J)``, scale-invariant) or ``"levenberg"`` (``D = I``).
+        fixed: ``(P,)`` or ``(B, P)`` bool, ``True`` = keep that parameter at its ``x0`` value.
+        weights: ``(R,)`` or ``(B, R)`` non-negative per-residual weights ``w`` (cost ``1/2 sum w r^2``).
+        ftol: relative cost reduction of an accepted step below which a problem stops.
+        xtol: relative step size ``||dx|| / (||x|| + xtol)`` below which a problem stops.
+        gtol: a problem stops when ``max |J^T W r| <= gtol`` (0: only at an exact stationary point).
+        max_damping: a problem whose ``lambda`` exceeds this stops (no step reduces its cost any more).
+        jacobian_chunk_size: ``chunk_size`` for ``torch.func.vmap`` over the Jacobian's columns/rows (None:
+            all at once; set it to bound memory).
+
+    Returns:
+        :class:`LMResult`.
+
+    Raises:
+        ValueError: bad shapes, dtypes or options (one line naming the argument).
+    """
+    if not isinstance(x0, Tensor) or x0.dim() != 2 or 0 in x0.shape:
+        got = tuple(x0.shape) if isinstance(x0, Tensor) else type(x0).__name__
+        raise ValueError(f"lm.solve: x0 must be a (B, P) tensor with B, P > 0, got {got}")
+    if x0.dtype not in (torch.float32, torch.float64):
+        raise ValueError(f"lm.solve: x0 must be float32 or float64, got {x0.dtype}")
+    if mode not in MODES:
+        raise ValueError(f"lm.solve: mode must be one of {MODES}, got {mode!r}")
+    if not callable(jacobian) and jacobian not in JACOBIANS:
+        raise ValueError(f"lm.solve: jacobian must be one of {JACOBIANS} or a callable, got {jacobian!r}")
+    if int(iterations) != iterations or iterations < 0:
+        raise ValueError(f"lm.solve: iterations must be an integer >= 0, got {iterations!r}")
+    if not damping > 0 or not max_damping > damping:
+        raise ValueError(f"lm.solve: need 0 < damping < max_damping, got {damping!r} and {max_damping!r}")
+    if min(ftol, xtol, gtol) < 0:
+        raise ValueError(f"lm.solve: tolerances must be >= 0, got ftol={ftol}, xtol={xtol}, gtol={gtol}")
+
+    dt, dev = x0.dtype, x0.device
+    b, p = x0.shape
+    x = x0.detach().clone()
+    free = torch.ones(b, p, dtype=torch.bool, device=dev)
+    if fixed is not None:
+        fixed_t = torch.as_tensor(fixed, device=dev)
+        if fixed_t.dtype != torch.bool:
+            raise ValueError(f"lm.solve: fixed must be a bool mask, got {fixed_t.dtype}")
+        free = ~_broadcast_rows(fixed_t, b, p, "fixed", torch.bool, dev)
+    cols = torch.nonzero(free.any(0)).flatten()  # parameters free in at least one problem
+
+    n_res_evals = 0
+
+    def raw(xx: Tensor) -> Tensor:
+        return residual_fn(xx)
+
+    with torch.no_grad():
+        r = _check_residual(raw(x), b, dt, "residual_fn")
+    n_res_evals += 1
+    n_r = r.shape[1]
+    sqrt_w = None
+    if weights is not None:
+        w = _broadcast_rows(weights, b, n_r, "weights", dt, dev)
+        if not bool(torch.isfinite(w).all()) or bool((w < 0).any()):
+            raise ValueError("lm.solve: weights must be finite and >= 0")
+        sqrt_w = w.sqrt()
+
+    def weighted(xx: Tensor) -> Tensor:
+        rr = residual_fn(xx)
+        return rr if sqrt_w is None else rr * sqrt_w
+
+    mode_j = jacobian
+    if mode_j == "auto":
+        mode_j = "forward" if cols.numel() <= n_r else "reverse"
+
+    def jac_fn(xx: Tensor) -> Tensor:
+        if callable(mode_j):
+            with torch.no_grad():
+                jj = mode_j(xx)
+            if not isinstance(jj, Tensor) or tuple(jj.shape) != (b, n_r, p) or jj.dtype != dt:
+                got = tuple(jj.shape) if isinstance(jj, Tensor) else type(jj).__name__
+                raise ValueError(f"lm.solve: jacobian must return ({b}, {n_r}, {p}) {dt}, got {got}")
+            jj = jj if sqrt_w is None else jj * sqrt_w[:, :, None]
+        elif mode_j == "forward":
+            jj = _jacobian_forward(weighted, xx, cols, jacobian_chunk_size)
+        else:
+            jj = _jacobian_reverse(weighted, xx, n_r, jacobian_chunk_size)
+        return jj * free[:, None, :]
+
+    with torch.no_grad():
+        if sqrt_w is not None:
+            r = r * sqrt_w
+        cost = 0.5 * (r * r).sum(1)
+        if not bool(torch.isfinite(cost).all()):
+            raise ValueError("lm.solve: residual_fn is not finite at x0")
+        lam = torch.full((b,), float(damping), dtype=dt, device=dev)
+        nu = torch.full((b,), 2.0, dtype=dt, device=dev)
+        status = torch.zeros(b, dtype=torch.long, device=dev)
+        n_iter = torch.zeros(b, dtype=torch.long, device=dev)
+        eye = torch.eye(p, dtype=dt, device=dev)
+        diag_max = torch.zeros(b, p, dtype=dt, device=dev)
+        hist_cost, hist_lam, hist_acc = [cost.clone()], [lam.clone()], []
+        n_jac = 0
+        need_jac = True
+        for _ in range(int(iterations)):
+            active = status == 0
+            if need_jac:
+                jac = jac_fn(x)
+                n_jac += 1
+                jt = jac.transpose(1, 2)
+                a = jt @ jac  # (B, P, P)
+                g = (jt @ r[:, :, None])[:, :, 0]  # (B, P)
+                diag_max = torch.maximum(diag_max, torch.diagonal(a, dim1=1, dim2=2))
+            stationary = active & (g.abs().amax(1) <= gtol)
+            status = torch.where(stationary, 1, status)
+            active = active & ~stationary
+            if not bool(active.any()):
+                break
+            n_iter += active.long()
+            if mode == "marquardt":
+                # floor keeps a free parameter without influence (zero column) from making A + lambda D singular
+                floor = torch.finfo(dt).eps * diag_max.amax(1, keepdim=True).clamp_min(1.0)
+                d = torch.where(free, diag_max.clamp_min(floor), 1.0)
+            else:
+                d = torch.ones(b, p, dtype=dt, device=dev)
+            fixed_diag = (~free).to(dt)  # fixed parameters: row/column of A are 0, so dx = 0 there
+            dx = torch.zeros(b, p, dtype=dt, device=dev)
+            solved = torch.zeros(b, dtype=torch.bool, device=dev)
+            lam_try = lam.clone()
+            for _retry in range(_CHOL_RETRIES + 1):
+                m = a + torch.diag_embed(lam_try[:, None] * d * free + fixed_diag)
+                chol, info = torch.linalg.cholesky_ex(m)
+                ok = (info == 0) & ~solved
+                if bool(ok.any()):
+                    step = torch.cholesky_solve(-g[:, :, None], torch.where(ok[:, None, None], chol, eye))[:, :, 0]
+                    dx = torch.where(ok[:, None], step, dx)
+                    solved |= ok
+                if bool(solved[active].all()):
+                    break
+                lam_try = torch.where(solved, lam_try, lam_try * 10.0)
+            lam = torch.where(active, lam_try, lam)
+            dx = torch.where((active & solved)[:, None], dx * free, 0.0)
+            x_new = x + dx
+            r_new = _check_residual(raw(x_new), b, dt, "residual_fn")
+            n_res_evals += 1
+            if sqrt_w is not None:
+                r_new = r_new * sqrt_w
+            cost_new = 0.5 * (r_new * r_new).sum(1)
+            cost_new = torch.where(torch.isfinite(cost_new), cost_new, torch.inf)
+            pred = 0.5 * (dx * (lam[:, None] * d * dx - g)).sum(1)
+            actual = cost - cost_new
+            rho = actual / torch.where(pred > 0, pred, 1.0)
+            accept = active & solved & (actual > 0) & (pred > 0)
+            # Nielsen's damping update
+            shrink = torch.clamp(1.0 - (2.0 * rho - 1.0) ** 3, min=1.0 / 3.0)
+            lam = torch.where(accept, lam * shrink, torch.where(active, lam * nu, lam))
+            lam = lam.clamp_min(torch.finfo(dt).tiny)
+            nu = torch.where(accept, 2.0, torch.where(active, nu * 2.0, nu))
+            small_f = accept & (actual <= ftol * cost)
+            small_x = accept & (dx.norm(dim=1) <= xtol * (x.norm(dim=1) + xtol))
+            x = torch.where(accept[:, None], x_new, x)
+            r = torch.where(accept[:, None], r_new, r)
+            cost = torch.where(accept, cost_new, cost)
+            status = torch.where((status == 0) & small_f, 2, status)
+            status = torch.where((status == 0) & small_x, 3, status)
+            status = torch.where((status == 0) & (lam > max_damping), 4, status)
+            need_jac = bool(accept.any())
+            hist_cost.append(cost.clone())
+            hist_lam.append(lam.clone())
+            hist_acc.append(accept)
+        empty_acc = torch.zeros(0, b, dtype=torch.bool, device=dev)
+        return LMResult(
+            x=x,
+            cost=cost,
+            iterations=n_iter,
+            converged=status > 0,
+            status=status,
+            damping=lam,
+            history_cost=torch.stack(hist_cost),
+            history_damping=torch.stack(hist_lam),
+            history_accepted=torch.stack(hist_acc) if hist_acc else empty_acc,
+            n_residual_evals=n_res_evals,
+            n_jacobian_evals=n_jac,
+        )
