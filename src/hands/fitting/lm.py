@@ -153,6 +153,7 @@ def solve(
     xtol: float = 1e-10,
     gtol: float = 0.0,
     max_damping: float = 1e16,
+    min_damping: float = 0.0,
     jacobian_chunk_size: int | None = None,
 ) -> LMResult:
     """Minimise ``1/2 sum_i w_i r_i(x)^2`` for ``B`` independent problems by Levenberg-Marquardt.
@@ -174,6 +175,8 @@ def solve(
         xtol: relative step size ``||dx|| / (||x|| + xtol)`` below which a problem stops.
         gtol: a problem stops when ``max |J^T W r| <= gtol`` (0: only at an exact stationary point).
         max_damping: a problem whose ``lambda`` exceeds this stops (no step reduces its cost any more).
+        min_damping: floor of ``lambda``; raise it (e.g. to 1e-6) for float32 problems with nearly
+            degenerate parameter combinations, where a tiny ``lambda`` gives steps made of rounding noise.
         jacobian_chunk_size: ``chunk_size`` for ``torch.func.vmap`` over the Jacobian's columns/rows (None:
             all at once; set it to bound memory).
 
@@ -194,8 +197,11 @@ def solve(
         raise ValueError(f"lm.solve: jacobian must be one of {JACOBIANS} or a callable, got {jacobian!r}")
     if int(iterations) != iterations or iterations < 0:
         raise ValueError(f"lm.solve: iterations must be an integer >= 0, got {iterations!r}")
-    if not damping > 0 or not max_damping > damping:
-        raise ValueError(f"lm.solve: need 0 < damping < max_damping, got {damping!r} and {max_damping!r}")
+    if not 0 <= min_damping <= damping < max_damping or damping <= 0:
+        raise ValueError(
+            f"lm.solve: need 0 <= min_damping <= damping < max_damping and damping > 0, got "
+            f"{min_damping!r}, {damping!r}, {max_damping!r}"
+        )
     if min(ftol, xtol, gtol) < 0:
         raise ValueError(f"lm.solve: tolerances must be >= 0, got ftol={ftol}, xtol={xtol}, gtol={gtol}")
 
@@ -315,7 +321,7 @@ def solve(
             # Nielsen's damping update
             shrink = torch.clamp(1.0 - (2.0 * rho - 1.0) ** 3, min=1.0 / 3.0)
             lam = torch.where(accept, lam * shrink, torch.where(active, lam * nu, lam))
-            lam = lam.clamp_min(torch.finfo(dt).tiny)
+            lam = lam.clamp_min(max(float(min_damping), torch.finfo(dt).tiny))
             nu = torch.where(accept, 2.0, torch.where(active, nu * 2.0, nu))
             small_f = accept & (actual <= ftol * cost)
             small_x = accept & (dx.norm(dim=1) <= xtol * (x.norm(dim=1) + xtol))
