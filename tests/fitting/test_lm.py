@@ -169,6 +169,46 @@ def test_rigid_jacobian_by_torch_func_matches_autograd():
         torch.testing.assert_close(jac[i], ref, rtol=1e-12, atol=1e-12)
 
 
+def separable_problem():
+    """Two independent exponential fits in one problem (P = 6) plus one row coupling their offsets c."""
+    t, y, _ = exp_data(b=4)
+
+    def fn(x):
+        a = exp_residual(t, y[:2])(x[:, :3])
+        b = exp_residual(t, y[2:])(x[:, 3:])
+        return torch.cat([a, b, (x[:, 2:3] - x[:, 5:6])], dim=1)
+
+    n = t.numel()
+    sparsity = torch.zeros(2 * n + 1, 6, dtype=torch.bool)
+    sparsity[:n, :3] = sparsity[n : 2 * n, 3:] = True
+    sparsity[-1, [2, 5]] = True
+    return fn, sparsity
+
+
+def test_sparse_forward_jacobian_equals_dense():
+    from hands.fitting import color_columns
+    from hands.fitting.lm import _jacobian_forward
+
+    fn, sparsity = separable_problem()
+    colors = color_columns(sparsity)
+    assert max(colors) + 1 == 4  # (a1, a2), (k1, k2), c1, c2: 4 tangents instead of 6
+    for c in set(colors):  # columns of one colour share no row
+        assert (sparsity[:, [p for p in range(6) if colors[p] == c]].sum(1) <= 1).all()
+    x = torch.randn(2, 6, dtype=D, generator=torch.Generator().manual_seed(2))
+    dense = _jacobian_forward(fn, x, torch.arange(6), None)
+    sparse = _jacobian_forward(fn, x, torch.arange(6), None, sparsity, torch.tensor(colors))
+    torch.testing.assert_close(sparse, dense, rtol=0, atol=0)
+    assert ((dense != 0) <= sparsity).all()  # the pattern is right
+    x0 = torch.tensor([1.0, -1.0, 0.0] * 2, dtype=D).expand(2, 6)
+    ref = solve(fn, x0, iterations=50, **TIGHT)
+    res = solve(fn, x0, iterations=50, jac_sparsity=sparsity, fixed=torch.tensor([0, 0, 0, 1, 0, 0], dtype=bool))
+    assert (res.x[:, 3] == 1.0).all()
+    res = solve(fn, x0, iterations=50, jac_sparsity=sparsity, **TIGHT)
+    torch.testing.assert_close(res.x, ref.x, rtol=1e-10, atol=1e-12)
+    with pytest.raises(ValueError, match="jac_sparsity must be"):
+        solve(fn, x0, jac_sparsity=sparsity[:-1])
+
+
 # --- batching, masks, weights, robustness ---------------------------------------------------------------------------
 
 

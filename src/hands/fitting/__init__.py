@@ -1,6 +1,7 @@
 """Model fitting shared by chapters 5-7: a batched Levenberg-Marquardt solver (:mod:`hands.fitting.lm`).
 
-Importing this package is cheap: torch is imported only when a name (``solve``, ``LMResult``) is first used.
+Importing this package is cheap: torch is imported only when a name (``solve``, ``LMResult``,
+``color_columns``) is first used.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ _LAZY = {
     "solve": "hands.fitting.lm",
     "LMResult": "hands.fitting.lm",
     "STATUS": "hands.fitting.lm",
+    "color_columns": "hands.fitting.lm",
 }
 
 __all__ = sorted(_LAZY)

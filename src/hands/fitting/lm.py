@@ -29,7 +29,8 @@ Jacobians: an analytic callable, or ``torch.func`` on the batched residual funct
 ``b``'s residuals depend only on ``x_b``, the Jacobian of the batched function is block diagonal, so one
 one-hot tangent per parameter, the same for every problem, gives column ``p`` of every problem's Jacobian at
 once: ``"forward"`` = ``vmap`` over the free parameters of ``torch.func.jvp`` (``P`` batched forward passes,
-best when ``P <= R``), ``"reverse"`` = ``vmap`` over the residuals of ``torch.func.vjp`` (best when ``R < P``).
+best when ``P <= R``; fewer with a sparsity pattern, see ``jac_sparsity``), ``"reverse"`` = ``vmap`` over the
+residuals of ``torch.func.vjp`` (best when ``R < P``).
 This is why ``residual_fn`` must keep the problems independent (no mixing across the batch dimension, e.g. no
 batch norm, no ``x.sum()`` over problems).
 
@@ -52,7 +53,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-__all__ = ["LMResult", "solve", "STATUS"]
+__all__ = ["LMResult", "STATUS", "color_columns", "solve"]
 
 MODES = ("marquardt", "levenberg")
 JACOBIANS = ("auto", "forward", "reverse")
@@ -114,17 +115,67 @@ def _broadcast_rows(t: Tensor | None, b: int, n: int, name: str, dtype: torch.dt
     return t.to(dtype)
 
 
-def _jacobian_forward(fn: Callable[[Tensor], Tensor], x: Tensor, cols: Tensor, chunk: int | None) -> Tensor:
-    """``(B, R, P)`` Jacobian from one batched ``jvp`` per free column (other columns 0)."""
+def color_columns(sparsity: Tensor) -> list[int]:
+    """Greedy column colouring of a Jacobian sparsity pattern (Curtis, Powell & Reid 1974).
+
+    Columns of one colour have no nonzero row in common, so one forward-mode tangent (the sum of their unit
+    vectors) gives all of them at once.
+
+    Args:
+        sparsity: ``(R, P)`` bool, ``True`` where ``d r_i / d x_p`` may be nonzero.
+
+    Returns:
+        The colour ``0..C-1`` of every column (``P`` ints, a column without nonzeros gets colour 0).
+
+    Example:
+        >>> color_columns(torch.tensor([[True, False, True], [False, True, True]]))
+        [0, 0, 1]
+    """
+    if not isinstance(sparsity, Tensor) or sparsity.dim() != 2 or sparsity.dtype != torch.bool:
+        raise ValueError("color_columns: sparsity must be an (R, P) bool tensor")
+    packed = sparsity.T.cpu().numpy()
+    masks = [int.from_bytes(row.tobytes(), "little") if row.any() else 0 for row in packed.view("uint8")]
+    used: list[int] = []  # rows touched by each colour, as bit masks
+    colors = []
+    for m in masks:
+        for c, rows in enumerate(used):
+            if not rows & m:
+                used[c] |= m
+                colors.append(c)
+                break
+        else:
+            colors.append(len(used))
+            used.append(m)
+    return colors
+
+
+def _jacobian_forward(
+    fn: Callable[[Tensor], Tensor],
+    x: Tensor,
+    cols: Tensor,
+    chunk: int | None,
+    sparsity: Tensor | None = None,
+    colors: Tensor | None = None,
+) -> Tensor:
+    """``(B, R, P)`` Jacobian from batched ``jvp`` s: one per free column, or one per colour of ``sparsity``.
+
+    ``cols`` are the columns to fill (the others are 0); with ``sparsity (R, P)`` and ``colors (K,)`` (the
+    colour of each of ``cols``), column ``cols[k]`` is read from tangent ``colors[k]`` on its pattern's rows.
+    """
     from torch.func import jvp, vmap
 
     b, p = x.shape
     k = cols.numel()
-    tangents = torch.zeros(k, b, p, dtype=x.dtype, device=x.device)
-    tangents[torch.arange(k, device=x.device), :, cols] = 1.0
-    cols_jac = vmap(lambda v: jvp(fn, (x,), (v,))[1], chunk_size=chunk)(tangents)  # (K, B, R)
-    jac = torch.zeros(b, cols_jac.shape[2], p, dtype=x.dtype, device=x.device)
-    jac[:, :, cols] = cols_jac.permute(1, 2, 0)
+    n_t = k if colors is None else int(colors.max()) + 1
+    which = torch.arange(k, device=x.device) if colors is None else colors
+    tangents = torch.zeros(n_t, b, p, dtype=x.dtype, device=x.device)
+    tangents[which, :, cols] = 1.0
+    out = vmap(lambda v: jvp(fn, (x,), (v,))[1], chunk_size=chunk)(tangents)  # (T, B, R)
+    cols_jac = out.permute(1, 2, 0)[:, :, which]  # (B, R, K)
+    if sparsity is not None:
+        cols_jac = cols_jac * sparsity[:, cols].to(x.dtype)
+    jac = torch.zeros(b, out.shape[2], p, dtype=x.dtype, device=x.device)
+    jac[:, :, cols] = cols_jac
     return jac
 
 
@@ -154,6 +205,7 @@ def solve(
     gtol: float = 0.0,
     max_damping: float = 1e16,
     min_damping: float = 0.0,
+    jac_sparsity: Tensor | None = None,
     jacobian_chunk_size: int | None = None,
 ) -> LMResult:
     """Minimise ``1/2 sum_i w_i r_i(x)^2`` for ``B`` independent problems by Levenberg-Marquardt.
@@ -177,6 +229,11 @@ def solve(
         max_damping: a problem whose ``lambda`` exceeds this stops (no step reduces its cost any more).
         min_damping: floor of ``lambda``; raise it (e.g. to 1e-6) for float32 problems with nearly
             degenerate parameter combinations, where a tiny ``lambda`` gives steps made of rounding noise.
+        jac_sparsity: ``(R, P)`` bool, ``True`` where ``d r_i / d x_p`` can be nonzero in any problem (the
+            structure, not the values at one point). Forward mode then needs one tangent per colour of
+            :func:`color_columns` instead of one per parameter (e.g. two hands with their own residuals). An
+            entry outside the pattern MUST be zero: it would corrupt the columns sharing its colour. Ignored
+            by an analytic Jacobian; ``"auto"`` picks forward mode when it is given.
         jacobian_chunk_size: ``chunk_size`` for ``torch.func.vmap`` over the Jacobian's columns/rows (None:
             all at once; set it to bound memory).
 
@@ -236,9 +293,18 @@ def solve(
         rr = residual_fn(xx)
         return rr if sqrt_w is None else rr * sqrt_w
 
+    sparsity = colors = None
+    if jac_sparsity is not None:
+        sparsity = torch.as_tensor(jac_sparsity, device=dev)
+        if sparsity.dtype != torch.bool or tuple(sparsity.shape) != (n_r, p):
+            raise ValueError(
+                f"lm.solve: jac_sparsity must be a ({n_r}, {p}) bool tensor, got {tuple(sparsity.shape)} "
+                f"{sparsity.dtype}"
+            )
+        colors = torch.tensor(color_columns(sparsity[:, cols]), dtype=torch.long, device=dev)
     mode_j = jacobian
     if mode_j == "auto":
-        mode_j = "forward" if cols.numel() <= n_r else "reverse"
+        mode_j = "forward" if sparsity is not None or cols.numel() <= n_r else "reverse"
 
     def jac_fn(xx: Tensor) -> Tensor:
         if callable(mode_j):
@@ -249,7 +315,7 @@ def solve(
                 raise ValueError(f"lm.solve: jacobian must return ({b}, {n_r}, {p}) {dt}, got {got}")
             jj = jj if sqrt_w is None else jj * sqrt_w[:, :, None]
         elif mode_j == "forward":
-            jj = _jacobian_forward(weighted, xx, cols, jacobian_chunk_size)
+            jj = _jacobian_forward(weighted, xx, cols, jacobian_chunk_size, sparsity, colors)
         else:
             jj = _jacobian_reverse(weighted, xx, n_r, jacobian_chunk_size)
         return jj * free[:, None, :]
