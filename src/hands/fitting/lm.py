@@ -318,8 +318,11 @@ def solve(
             jj = _jacobian_forward(weighted, xx, cols, jacobian_chunk_size, sparsity, colors)
         else:
             jj = _jacobian_reverse(weighted, xx, n_r, jacobian_chunk_size)
-        return jj * free[:, None, :]
+        return jj if free_f is None else jj * free_f[:, None, :]
 
+    # Constants of the loop, made once (the loop is dispatch-bound for small problems: few, allocation-free ops).
+    free_f = None if bool(free.all()) else free.to(dt)
+    lam_floor = max(float(min_damping), torch.finfo(dt).tiny)
     with torch.no_grad():
         if sqrt_w is not None:
             r = r * sqrt_w
@@ -328,10 +331,14 @@ def solve(
             raise ValueError("lm.solve: residual_fn is not finite at x0")
         lam = torch.full((b,), float(damping), dtype=dt, device=dev)
         nu = torch.full((b,), 2.0, dtype=dt, device=dev)
+        two = torch.full((b,), 2.0, dtype=dt, device=dev)
         status = torch.zeros(b, dtype=torch.long, device=dev)
         n_iter = torch.zeros(b, dtype=torch.long, device=dev)
         eye = torch.eye(p, dtype=dt, device=dev)
+        # fixed parameters: their rows/columns of A are 0 and their diagonal is 1, so dx = 0 there
+        fixed_diag = None if free_f is None else 1.0 - free_f
         diag_max = torch.zeros(b, p, dtype=dt, device=dev)
+        d = torch.ones(b, p, dtype=dt, device=dev) if free_f is None else free_f.clone()
         hist_cost, hist_lam, hist_acc = [cost.clone()], [lam.clone()], []
         n_jac = 0
         need_jac = True
@@ -343,63 +350,80 @@ def solve(
                 jt = jac.transpose(1, 2)
                 a = jt @ jac  # (B, P, P)
                 g = (jt @ r[:, :, None])[:, :, 0]  # (B, P)
-                diag_max = torch.maximum(diag_max, torch.diagonal(a, dim1=1, dim2=2))
-            stationary = active & (g.abs().amax(1) <= gtol)
-            status = torch.where(stationary, 1, status)
+                if mode == "marquardt":
+                    diag_max = torch.maximum(diag_max, torch.diagonal(a, dim1=1, dim2=2))
+                    # the floor keeps a free parameter without influence (zero column) from making A + lambda D
+                    # singular
+                    floor = torch.finfo(dt).eps * diag_max.amax(1, keepdim=True).clamp_min(1.0)
+                    d = diag_max.clamp_min(floor)
+                    if free_f is not None:
+                        d = d * free_f
+            if gtol > 0:
+                stationary = active & (g.abs().amax(1) <= gtol)
+            else:
+                stationary = active & (g == 0).all(1)
+            status.masked_fill_(stationary, 1)
             active = active & ~stationary
             if not bool(active.any()):
                 break
-            n_iter += active.long()
-            if mode == "marquardt":
-                # floor keeps a free parameter without influence (zero column) from making A + lambda D singular
-                floor = torch.finfo(dt).eps * diag_max.amax(1, keepdim=True).clamp_min(1.0)
-                d = torch.where(free, diag_max.clamp_min(floor), 1.0)
-            else:
-                d = torch.ones(b, p, dtype=dt, device=dev)
-            fixed_diag = (~free).to(dt)  # fixed parameters: row/column of A are 0, so dx = 0 there
-            dx = torch.zeros(b, p, dtype=dt, device=dev)
-            solved = torch.zeros(b, dtype=torch.bool, device=dev)
-            lam_try = lam.clone()
-            for _retry in range(_CHOL_RETRIES + 1):
-                m = a + torch.diag_embed(lam_try[:, None] * d * free + fixed_diag)
-                chol, info = torch.linalg.cholesky_ex(m)
-                ok = (info == 0) & ~solved
-                if bool(ok.any()):
+            n_iter += active
+            m = a.clone()
+            torch.diagonal(m, dim1=1, dim2=2).add_(
+                lam[:, None] * d if fixed_diag is None else lam[:, None] * d + fixed_diag
+            )
+            chol, info = torch.linalg.cholesky_ex(m)
+            solved = info == 0
+            if bool(solved.all()):
+                dx = torch.cholesky_solve(-g[:, :, None], chol)[:, :, 0]
+            else:  # not numerically positive definite: lambda x10 for those problems, up to _CHOL_RETRIES times
+                dx = torch.zeros(b, p, dtype=dt, device=dev)
+                lam_try = lam.clone()
+                for _retry in range(_CHOL_RETRIES + 1):
+                    ok = info == 0
                     step = torch.cholesky_solve(-g[:, :, None], torch.where(ok[:, None, None], chol, eye))[:, :, 0]
-                    dx = torch.where(ok[:, None], step, dx)
-                    solved |= ok
-                if bool(solved[active].all()):
-                    break
-                lam_try = torch.where(solved, lam_try, lam_try * 10.0)
-            lam = torch.where(active, lam_try, lam)
-            dx = torch.where((active & solved)[:, None], dx * free, 0.0)
+                    dx = torch.where(ok[:, None] & ~solved[:, None], step, dx)
+                    solved = solved | ok
+                    if bool(solved[active].all()) or _retry == _CHOL_RETRIES:
+                        break
+                    lam_try = torch.where(solved, lam_try, lam_try * 10.0)
+                    m = a.clone()
+                    extra = lam_try[:, None] * d
+                    torch.diagonal(m, dim1=1, dim2=2).add_(extra if fixed_diag is None else extra + fixed_diag)
+                    chol, info = torch.linalg.cholesky_ex(m)
+                lam = torch.where(active, lam_try, lam)
+            go = active & solved
+            dx = dx * go[:, None]
+            if free_f is not None:
+                dx = dx * free_f
             x_new = x + dx
             r_new = _check_residual(raw(x_new), b, dt, "residual_fn")
             n_res_evals += 1
             if sqrt_w is not None:
                 r_new = r_new * sqrt_w
-            cost_new = 0.5 * (r_new * r_new).sum(1)
-            cost_new = torch.where(torch.isfinite(cost_new), cost_new, torch.inf)
+            cost_new = torch.nan_to_num(0.5 * (r_new * r_new).sum(1), nan=torch.inf)
             pred = 0.5 * (dx * (lam[:, None] * d * dx - g)).sum(1)
             actual = cost - cost_new
-            rho = actual / torch.where(pred > 0, pred, 1.0)
-            accept = active & solved & (actual > 0) & (pred > 0)
-            # Nielsen's damping update
-            shrink = torch.clamp(1.0 - (2.0 * rho - 1.0) ** 3, min=1.0 / 3.0)
-            lam = torch.where(accept, lam * shrink, torch.where(active, lam * nu, lam))
-            lam = lam.clamp_min(max(float(min_damping), torch.finfo(dt).tiny))
-            nu = torch.where(accept, 2.0, torch.where(active, nu * 2.0, nu))
+            accept = go & (actual > 0) & (pred > 0)
+            rejected = active & ~accept
+            # Nielsen's damping update: accepted lambda *= max(1/3, 1 - (2 rho - 1)^3), nu = 2; rejected
+            # lambda *= nu, nu *= 2
+            rho = actual / pred.abs().clamp_min(torch.finfo(dt).tiny)
+            shrink = (1.0 - (2.0 * rho - 1.0) ** 3).clamp_min(1.0 / 3.0)
+            factor = torch.where(accept, shrink, torch.where(rejected, nu, torch.ones_like(nu)))
+            lam = (lam * factor).clamp_min(lam_floor)
+            nu = torch.where(accept, two, torch.where(rejected, nu * 2.0, nu))
             small_f = accept & (actual <= ftol * cost)
             small_x = accept & (dx.norm(dim=1) <= xtol * (x.norm(dim=1) + xtol))
             x = torch.where(accept[:, None], x_new, x)
             r = torch.where(accept[:, None], r_new, r)
             cost = torch.where(accept, cost_new, cost)
-            status = torch.where((status == 0) & small_f, 2, status)
-            status = torch.where((status == 0) & small_x, 3, status)
-            status = torch.where((status == 0) & (lam > max_damping), 4, status)
+            open_ = status == 0
+            status.masked_fill_(open_ & small_f, 2)
+            status.masked_fill_(open_ & ~small_f & small_x, 3)
+            status.masked_fill_((status == 0) & (lam > max_damping), 4)
             need_jac = bool(accept.any())
-            hist_cost.append(cost.clone())
-            hist_lam.append(lam.clone())
+            hist_cost.append(cost)
+            hist_lam.append(lam)
             hist_acc.append(accept)
         empty_acc = torch.zeros(0, b, dtype=torch.bool, device=dev)
         return LMResult(
