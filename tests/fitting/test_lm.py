@@ -127,7 +127,7 @@ def test_rigid_alignment_matches_scipy():
 
 
 @pytest.mark.parametrize("mode", ["levenberg", "marquardt"])
-@pytest.mark.parametrize("jacobian", ["forward", "reverse", "analytic"])
+@pytest.mark.parametrize("jacobian", ["forward", "reverse", "central", "analytic"])
 def test_modes_and_jacobians_reach_the_same_optimum(mode, jacobian):
     t, y, _ = exp_data(b=2)
     fn = exp_residual(t, y)
@@ -155,6 +155,24 @@ def test_analytic_jacobian_equals_torch_func_jacobians():
     part = _jacobian_forward(exp_residual(t, y), x, torch.tensor([0, 2]), 1)
     torch.testing.assert_close(part[:, :, [0, 2]], want[:, :, [0, 2]], rtol=1e-12, atol=1e-12)
     assert (part[:, :, 1] == 0).all()
+
+
+def test_central_differences_close_to_analytic_jacobian():
+    from hands.fitting import color_columns
+    from hands.fitting.lm import _jacobian_central, _jacobian_forward
+
+    t, y, _ = exp_data(b=4)
+    x = torch.randn(4, 3, dtype=D, generator=torch.Generator().manual_seed(3))
+    want = exp_jacobian(t)(x)
+    got = _jacobian_central(exp_residual(t, y), x, torch.arange(3), 6e-6, None)
+    torch.testing.assert_close(got, want, rtol=1e-8, atol=1e-8)
+    got32 = _jacobian_central(exp_residual(t.float(), y.float()), x.float(), torch.arange(3), 4.9e-3, None)
+    torch.testing.assert_close(got32.double(), want, rtol=1e-3, atol=1e-3)
+    fn, sparsity = separable_problem()  # coloured directions
+    x = torch.randn(2, 6, dtype=D, generator=torch.Generator().manual_seed(4))
+    colors = torch.tensor(color_columns(sparsity))
+    got = _jacobian_central(fn, x, torch.arange(6), 6e-6, None, sparsity, colors)
+    torch.testing.assert_close(got, _jacobian_forward(fn, x, torch.arange(6), None), rtol=1e-8, atol=1e-8)
 
 
 def test_rigid_jacobian_by_torch_func_matches_autograd():
@@ -356,7 +374,8 @@ def test_x0_is_not_modified_and_result_is_detached():
         ({"x0": torch.zeros(3, dtype=D)}, "x0 must be a"),
         ({"x0": torch.zeros(2, 2, dtype=torch.long)}, "float32 or float64"),
         ({"mode": "gauss"}, "mode must be one of"),
-        ({"jacobian": "central"}, "jacobian must be one of"),
+        ({"jacobian": "centered"}, "jacobian must be one of"),
+        ({"jacobian": "central", "fd_step": 0.0}, "fd_step must be > 0"),
         ({"iterations": -1}, "iterations must be"),
         ({"damping": 0.0}, "damping"),
         ({"damping": 1e-3, "min_damping": 1e-2}, "min_damping <= damping"),

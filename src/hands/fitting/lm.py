@@ -30,7 +30,8 @@ Jacobians: an analytic callable, or ``torch.func`` on the batched residual funct
 one-hot tangent per parameter, the same for every problem, gives column ``p`` of every problem's Jacobian at
 once: ``"forward"`` = ``vmap`` over the free parameters of ``torch.func.jvp`` (``P`` batched forward passes,
 best when ``P <= R``; fewer with a sparsity pattern, see ``jac_sparsity``), ``"reverse"`` = ``vmap`` over the
-residuals of ``torch.func.vjp`` (best when ``R < P``).
+residuals of ``torch.func.vjp`` (best when ``R < P``). ``"central"`` differences use the same one-hot (or
+coloured) directions, all ``2 P`` perturbed points in one ``vmap`` ed call of the residual function.
 This is why ``residual_fn`` must keep the problems independent (no mixing across the batch dimension, e.g. no
 batch norm, no ``x.sum()`` over problems).
 
@@ -56,7 +57,7 @@ from torch import Tensor
 __all__ = ["LMResult", "STATUS", "color_columns", "solve"]
 
 MODES = ("marquardt", "levenberg")
-JACOBIANS = ("auto", "forward", "reverse")
+JACOBIANS = ("auto", "forward", "reverse", "central")
 STATUS = {0: "iteration budget exhausted", 1: "gtol", 2: "ftol", 3: "xtol", 4: "stalled (lambda > max_damping)"}
 _CHOL_RETRIES = 8
 
@@ -179,6 +180,38 @@ def _jacobian_forward(
     return jac
 
 
+def _jacobian_central(
+    fn: Callable[[Tensor], Tensor],
+    x: Tensor,
+    cols: Tensor,
+    rel_step: float,
+    chunk: int | None,
+    sparsity: Tensor | None = None,
+    colors: Tensor | None = None,
+) -> Tensor:
+    """``(B, R, P)`` Jacobian by central differences, all perturbed points in one ``vmap`` ed call.
+
+    Column ``p`` of problem ``b`` uses the step ``h = rel_step * max(1, |x[b, p]|)``; columns and colours
+    as in :func:`_jacobian_forward`.
+    """
+    from torch.func import vmap
+
+    b, p = x.shape
+    k = cols.numel()
+    n_t = k if colors is None else int(colors.max()) + 1
+    which = torch.arange(k, device=x.device) if colors is None else colors
+    h = rel_step * x[:, cols].abs().clamp_min(1.0)  # (B, K)
+    steps = torch.zeros(n_t, b, p, dtype=x.dtype, device=x.device)
+    steps[which, :, cols] = h.T
+    out = vmap(fn, chunk_size=chunk)(torch.cat([x + steps, x - steps]))  # (2T, B, R)
+    cols_jac = (out[:n_t] - out[n_t:]).permute(1, 2, 0)[:, :, which] / (2.0 * h[:, None, :])
+    if sparsity is not None:
+        cols_jac = cols_jac * sparsity[:, cols].to(x.dtype)
+    jac = torch.zeros(b, out.shape[2], p, dtype=x.dtype, device=x.device)
+    jac[:, :, cols] = cols_jac
+    return jac
+
+
 def _jacobian_reverse(fn: Callable[[Tensor], Tensor], x: Tensor, n_res: int, chunk: int | None) -> Tensor:
     """``(B, R, P)`` Jacobian from one batched ``vjp`` per residual."""
     from torch.func import vjp, vmap
@@ -206,6 +239,7 @@ def solve(
     max_damping: float = 1e16,
     min_damping: float = 0.0,
     jac_sparsity: Tensor | None = None,
+    fd_step: float | None = None,
     jacobian_chunk_size: int | None = None,
 ) -> LMResult:
     """Minimise ``1/2 sum_i w_i r_i(x)^2`` for ``B`` independent problems by Levenberg-Marquardt.
@@ -216,7 +250,10 @@ def solve(
             times its term). Must be traceable by ``torch.func`` unless ``jacobian`` is a callable.
         x0: ``(B, P)`` float32 or float64 starting points (CPU or GPU; everything stays on its device).
         jacobian: ``"auto"`` (``"forward"`` when the free parameters are at most ``R``, else ``"reverse"``),
-            ``"forward"``, ``"reverse"`` (``torch.func``), or a callable ``x (B, P) -> J (B, R, P)`` with
+            ``"forward"``, ``"reverse"`` (``torch.func``, exact), ``"central"`` (central differences of the
+            batched residual, ``2 P`` points or 2 per colour of ``jac_sparsity`` in one ``vmap`` ed call: no
+            autodiff overhead, several times faster than ``"forward"`` for dispatch-bound residuals such as a
+            hand model at small batch, relative error ~``fd_step^2``), or a callable ``x (B, P) -> J (B, R, P)`` with
             ``J[b, i, p] = d r[b, i] / d x[b, p]`` of the unweighted residuals.
         iterations: maximum LM iterations ``N >= 0`` (the thesis uses 10 per frame).
         damping: initial ``lambda > 0`` (relative to ``diag(J^T J)`` in Marquardt mode).
@@ -233,7 +270,9 @@ def solve(
             structure, not the values at one point). Forward mode then needs one tangent per colour of
             :func:`color_columns` instead of one per parameter (e.g. two hands with their own residuals). An
             entry outside the pattern MUST be zero: it would corrupt the columns sharing its colour. Ignored
-            by an analytic Jacobian; ``"auto"`` picks forward mode when it is given.
+            by an analytic Jacobian and by ``"reverse"``; ``"auto"`` picks forward mode when it is given.
+        fd_step: relative step of ``"central"``: ``h = fd_step * max(1, |x_p|)`` (default ``eps^(1/3)`` of
+            the dtype: 4.9e-3 in float32, 6.1e-6 in float64).
         jacobian_chunk_size: ``chunk_size`` for ``torch.func.vmap`` over the Jacobian's columns/rows (None:
             all at once; set it to bound memory).
 
@@ -293,6 +332,10 @@ def solve(
         rr = residual_fn(xx)
         return rr if sqrt_w is None else rr * sqrt_w
 
+    if fd_step is None:
+        fd_step = torch.finfo(dt).eps ** (1.0 / 3.0)
+    if not fd_step > 0:
+        raise ValueError(f"lm.solve: fd_step must be > 0, got {fd_step!r}")
     sparsity = colors = None
     if jac_sparsity is not None:
         sparsity = torch.as_tensor(jac_sparsity, device=dev)
@@ -316,6 +359,8 @@ def solve(
             jj = jj if sqrt_w is None else jj * sqrt_w[:, :, None]
         elif mode_j == "forward":
             jj = _jacobian_forward(weighted, xx, cols, jacobian_chunk_size, sparsity, colors)
+        elif mode_j == "central":
+            jj = _jacobian_central(weighted, xx, cols, fd_step, jacobian_chunk_size, sparsity, colors)
         else:
             jj = _jacobian_reverse(weighted, xx, n_r, jacobian_chunk_size)
         return jj if free_f is None else jj * free_f[:, None, :]
