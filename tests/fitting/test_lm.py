@@ -138,6 +138,19 @@ def test_modes_and_jacobians_reach_the_same_optimum(mode, jacobian):
     torch.testing.assert_close(res.x, ref.x, rtol=1e-8, atol=1e-10)
 
 
+@pytest.mark.parametrize("jacobian", ["forward", "reverse", "central"])
+def test_lookahead_gives_the_same_iterates(jacobian):
+    x0 = torch.tensor([[-1.2, 1.0], [2.0, -1.5], [0.5, 0.5]], dtype=D)
+    ref = solve(rosenbrock, x0, iterations=30, jacobian=jacobian)
+    res = solve(rosenbrock, x0, iterations=30, jacobian=jacobian, lookahead=True)
+    ran = torch.arange(ref.history_accepted.shape[0])[:, None] < ref.iterations
+    assert (ran & ~ref.history_accepted).any()  # rejected steps (a wasted look-ahead Jacobian) are covered
+    torch.testing.assert_close(res.history_cost, ref.history_cost, rtol=1e-10, atol=1e-14)
+    torch.testing.assert_close(res.x, ref.x, rtol=1e-10, atol=1e-12)
+    assert (res.status == ref.status).all() and (res.iterations == ref.iterations).all()
+    assert res.n_residual_evals == 1 and res.n_jacobian_evals == int(res.iterations.max()) + 1
+
+
 # --- Jacobians ------------------------------------------------------------------------------------------------------
 
 

@@ -77,8 +77,8 @@ class LMResult:
             or frozen problem repeats its cost; never increases).
         history_damping: ``(N + 1, B)`` ``lambda`` at the same moments.
         history_accepted: ``(N, B)`` bool, whether iteration ``k`` accepted problem ``b``'s step.
-        n_residual_evals: calls of ``residual_fn`` (batched calls; Jacobians by ``torch.func`` not counted).
-        n_jacobian_evals: batched Jacobian evaluations.
+        n_residual_evals: calls of ``residual_fn`` outside the Jacobians (batched calls).
+        n_jacobian_evals: batched Jacobian evaluations (with ``lookahead``, each also gives a trial's residuals).
     """
 
     x: Tensor
@@ -157,11 +157,13 @@ def _jacobian_forward(
     chunk: int | None,
     sparsity: Tensor | None = None,
     colors: Tensor | None = None,
-) -> Tensor:
+    with_residual: bool = False,
+) -> Tensor | tuple[Tensor, Tensor]:
     """``(B, R, P)`` Jacobian from batched ``jvp`` s: one per free column, or one per colour of ``sparsity``.
 
     ``cols`` are the columns to fill (the others are 0); with ``sparsity (R, P)`` and ``colors (K,)`` (the
     colour of each of ``cols``), column ``cols[k]`` is read from tangent ``colors[k]`` on its pattern's rows.
+    With ``with_residual`` also returns ``fn(x) (B, R)`` (the primal output, computed anyway).
     """
     from torch.func import jvp, vmap
 
@@ -171,13 +173,13 @@ def _jacobian_forward(
     which = torch.arange(k, device=x.device) if colors is None else colors
     tangents = torch.zeros(n_t, b, p, dtype=x.dtype, device=x.device)
     tangents[which, :, cols] = 1.0
-    out = vmap(lambda v: jvp(fn, (x,), (v,))[1], chunk_size=chunk)(tangents)  # (T, B, R)
+    prim, out = vmap(lambda v: jvp(fn, (x,), (v,)), chunk_size=chunk)(tangents)  # (T, B, R) each
     cols_jac = out.permute(1, 2, 0)[:, :, which]  # (B, R, K)
     if sparsity is not None:
         cols_jac = cols_jac * sparsity[:, cols].to(x.dtype)
     jac = torch.zeros(b, out.shape[2], p, dtype=x.dtype, device=x.device)
     jac[:, :, cols] = cols_jac
-    return jac
+    return (jac, prim[0]) if with_residual else jac
 
 
 def _jacobian_central(
@@ -188,11 +190,12 @@ def _jacobian_central(
     chunk: int | None,
     sparsity: Tensor | None = None,
     colors: Tensor | None = None,
-) -> Tensor:
+    with_residual: bool = False,
+) -> Tensor | tuple[Tensor, Tensor]:
     """``(B, R, P)`` Jacobian by central differences, all perturbed points in one ``vmap`` ed call.
 
-    Column ``p`` of problem ``b`` uses the step ``h = rel_step * max(1, |x[b, p]|)``; columns and colours
-    as in :func:`_jacobian_forward`.
+    Column ``p`` of problem ``b`` uses the step ``h = rel_step * max(1, |x[b, p]|)``; columns, colours and
+    ``with_residual`` (then ``x`` itself is one more point of the call) as in :func:`_jacobian_forward`.
     """
     from torch.func import vmap
 
@@ -203,24 +206,28 @@ def _jacobian_central(
     h = rel_step * x[:, cols].abs().clamp_min(1.0)  # (B, K)
     steps = torch.zeros(n_t, b, p, dtype=x.dtype, device=x.device)
     steps[which, :, cols] = h.T
-    out = vmap(fn, chunk_size=chunk)(torch.cat([x + steps, x - steps]))  # (2T, B, R)
-    cols_jac = (out[:n_t] - out[n_t:]).permute(1, 2, 0)[:, :, which] / (2.0 * h[:, None, :])
+    points = [x[None], x + steps, x - steps] if with_residual else [x + steps, x - steps]
+    out = vmap(fn, chunk_size=chunk)(torch.cat(points))  # (2T [+ 1], B, R)
+    o = int(with_residual)
+    cols_jac = (out[o : o + n_t] - out[o + n_t :]).permute(1, 2, 0)[:, :, which] / (2.0 * h[:, None, :])
     if sparsity is not None:
         cols_jac = cols_jac * sparsity[:, cols].to(x.dtype)
     jac = torch.zeros(b, out.shape[2], p, dtype=x.dtype, device=x.device)
     jac[:, :, cols] = cols_jac
-    return jac
+    return (jac, out[0]) if with_residual else jac
 
 
-def _jacobian_reverse(fn: Callable[[Tensor], Tensor], x: Tensor, n_res: int, chunk: int | None) -> Tensor:
-    """``(B, R, P)`` Jacobian from one batched ``vjp`` per residual."""
+def _jacobian_reverse(
+    fn: Callable[[Tensor], Tensor], x: Tensor, n_res: int, chunk: int | None, with_residual: bool = False
+) -> Tensor | tuple[Tensor, Tensor]:
+    """``(B, R, P)`` Jacobian from one batched ``vjp`` per residual (and ``fn(x)`` with ``with_residual``)."""
     from torch.func import vjp, vmap
 
     b = x.shape[0]
-    _, pullback = vjp(fn, x)
+    r, pullback = vjp(fn, x)
     eye = torch.eye(n_res, dtype=x.dtype, device=x.device)[:, None, :].expand(n_res, b, n_res)
     (rows,) = vmap(pullback, chunk_size=chunk)(eye)  # (R, B, P)
-    return rows.permute(1, 0, 2)
+    return (rows.permute(1, 0, 2), r) if with_residual else rows.permute(1, 0, 2)
 
 
 def solve(
@@ -240,6 +247,7 @@ def solve(
     min_damping: float = 0.0,
     jac_sparsity: Tensor | None = None,
     fd_step: float | None = None,
+    lookahead: bool = False,
     jacobian_chunk_size: int | None = None,
 ) -> LMResult:
     """Minimise ``1/2 sum_i w_i r_i(x)^2`` for ``B`` independent problems by Levenberg-Marquardt.
@@ -273,6 +281,10 @@ def solve(
             by an analytic Jacobian and by ``"reverse"``; ``"auto"`` picks forward mode when it is given.
         fd_step: relative step of ``"central"``: ``h = fd_step * max(1, |x_p|)`` (default ``eps^(1/3)`` of
             the dtype: 4.9e-3 in float32, 6.1e-6 in float64).
+        lookahead: evaluate the Jacobian at every trial point in the same batched call as its residuals
+            (``torch.func`` and ``"central"`` Jacobians): one call per iteration instead of two after an
+            accepted step, a wasted Jacobian after a rejected one. Same iterates; faster when steps are
+            mostly accepted and the residual is dispatch-bound (small batches, e.g. frame-by-frame tracking).
         jacobian_chunk_size: ``chunk_size`` for ``torch.func.vmap`` over the Jacobian's columns/rows (None:
             all at once; set it to bound memory).
 
@@ -349,7 +361,9 @@ def solve(
     if mode_j == "auto":
         mode_j = "forward" if sparsity is not None or cols.numel() <= n_r else "reverse"
 
-    def jac_fn(xx: Tensor) -> Tensor:
+    def jac_fn(xx: Tensor, with_residual: bool = False) -> Tensor | tuple[Tensor, Tensor]:
+        """Weighted ``(B, R, P)`` Jacobian at ``xx`` (and the weighted residual with ``with_residual``)."""
+        rr = None
         if callable(mode_j):
             with torch.no_grad():
                 jj = mode_j(xx)
@@ -358,12 +372,17 @@ def solve(
                 raise ValueError(f"lm.solve: jacobian must return ({b}, {n_r}, {p}) {dt}, got {got}")
             jj = jj if sqrt_w is None else jj * sqrt_w[:, :, None]
         elif mode_j == "forward":
-            jj = _jacobian_forward(weighted, xx, cols, jacobian_chunk_size, sparsity, colors)
+            jj = _jacobian_forward(weighted, xx, cols, jacobian_chunk_size, sparsity, colors, with_residual)
         elif mode_j == "central":
-            jj = _jacobian_central(weighted, xx, cols, fd_step, jacobian_chunk_size, sparsity, colors)
+            jj = _jacobian_central(weighted, xx, cols, fd_step, jacobian_chunk_size, sparsity, colors, with_residual)
         else:
-            jj = _jacobian_reverse(weighted, xx, n_r, jacobian_chunk_size)
-        return jj if free_f is None else jj * free_f[:, None, :]
+            jj = _jacobian_reverse(weighted, xx, n_r, jacobian_chunk_size, with_residual)
+        if isinstance(jj, tuple):
+            jj, rr = jj
+        jj = jj if free_f is None else jj * free_f[:, None, :]
+        return (jj, rr) if with_residual else jj
+
+    use_lookahead = bool(lookahead) and not callable(mode_j)
 
     # Constants of the loop, made once (the loop is dispatch-bound for small problems: few, allocation-free ops).
     free_f = None if bool(free.all()) else free.to(dt)
@@ -387,11 +406,13 @@ def solve(
         hist_cost, hist_lam, hist_acc = [cost.clone()], [lam.clone()], []
         n_jac = 0
         need_jac = True
+        jac = None
         for _ in range(int(iterations)):
             active = status == 0
             if need_jac:
-                jac = jac_fn(x)
-                n_jac += 1
+                if not use_lookahead or jac is None:
+                    jac = jac_fn(x)
+                    n_jac += 1
                 jt = jac.transpose(1, 2)
                 a = jt @ jac  # (B, P, P)
                 g = (jt @ r[:, :, None])[:, :, 0]  # (B, P)
@@ -441,10 +462,14 @@ def solve(
             if free_f is not None:
                 dx = dx * free_f
             x_new = x + dx
-            r_new = _check_residual(raw(x_new), b, dt, "residual_fn")
-            n_res_evals += 1
-            if sqrt_w is not None:
-                r_new = r_new * sqrt_w
+            if use_lookahead:
+                jac_new, r_new = jac_fn(x_new, with_residual=True)
+                n_jac += 1
+            else:
+                r_new = _check_residual(raw(x_new), b, dt, "residual_fn")
+                n_res_evals += 1
+                if sqrt_w is not None:
+                    r_new = r_new * sqrt_w
             cost_new = torch.nan_to_num(0.5 * (r_new * r_new).sum(1), nan=torch.inf)
             pred = 0.5 * (dx * (lam[:, None] * d * dx - g)).sum(1)
             actual = cost - cost_new
@@ -461,6 +486,8 @@ def solve(
             small_x = accept & (dx.norm(dim=1) <= xtol * (x.norm(dim=1) + xtol))
             x = torch.where(accept[:, None], x_new, x)
             r = torch.where(accept[:, None], r_new, r)
+            if use_lookahead:
+                jac = torch.where(accept[:, None, None], jac_new, jac)
             cost = torch.where(accept, cost_new, cost)
             open_ = status == 0
             status.masked_fill_(open_ & small_f, 2)
