@@ -15,23 +15,27 @@ R = 2 (42 + 21 + 10 + 45) + 3 = 239 residuals. Ground truth: random shapes, pose
 positions 0.5 m in front of the camera; the start is the truth perturbed like a tracker's previous frame
 (0.15 rad articulation, 0.1 rad global, 2 cm).
 
-Two residual implementations: ``mesh`` poses the full 778-vertex mesh with ``HandModel.forward`` (what the
-dense and silhouette terms of the fitter need), ``keypoints`` poses only the 16 joints and the 5 fingertip
-vertices (enough for this problem; same numbers, checked). Jacobians: ``torch.func`` forward mode (122
-batched JVPs per Jacobian).
-
 Baseline: ``scipy.optimize.least_squares(method="lm")`` per frame, float64 residuals (MINPACK's finite
 differences need them), its own finite-difference Jacobian; its time is taken at the first residual evaluation
 whose cost is <= our final cost (so it is a lower bound of the time scipy needs to match us), and it is run on
 to its own convergence for the reference optimum.
 
+Residual implementations: ``mesh`` poses the full 778-vertex mesh with ``HandModel.forward`` (what the dense and
+silhouette terms of the fitter need); ``keypoints`` poses only the 16 joints and the 5 fingertip vertices per
+hand (enough for this problem; same numbers, checked); ``stacked`` is ``keypoints`` for both hands in one call
+(hand axis in the batch), which halves the dispatch-bound op count. Jacobian variants of ``hands.fitting.solve``:
+``forward`` (torch.func forward mode, 122 JVPs), ``forward-sparse`` (JVPs per colour of the structural
+sparsity pattern, 49), ``central-sparse`` (central differences per colour, one vmapped call), optionally
+``central-sparse-lookahead``.
+
 Run: ``python benchmarks/bench_lm.py [--frames F] [--batch B ...] [--repeats N] [--threads T]
-[--residual mesh|keypoints|both] [--scipy-frames S]``
+[--residual mesh keypoints stacked] [--jacobian forward forward-sparse central-sparse] [--scipy-frames S]``
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
 import numpy as np
@@ -242,8 +246,8 @@ def main() -> None:
     kinds = ["mesh", "keypoints", "stacked"]
     ap.add_argument("--residual", choices=kinds, nargs="+", default=kinds)
     ap.add_argument("--scipy-frames", type=int, default=2, help="frames the scipy baseline is run on")
-    variants = ["forward", "forward-sparse", "central-sparse"]
-    ap.add_argument("--jacobian", choices=variants, nargs="+", default=variants)
+    variants = ["forward", "forward-sparse", "central-sparse", "central-sparse-lookahead"]
+    ap.add_argument("--jacobian", choices=variants, nargs="+", default=variants[:3])
     args = ap.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -265,17 +269,22 @@ def main() -> None:
     print(
         f"torch {torch.__version__}, {torch.get_num_threads()} threads, float32, two hands P=122, R=239, "
         f"{args.iterations} LM iterations, {args.frames} frames, median of {args.repeats}; "
-        f"Jacobian pattern: {int(pattern.sum())} of {pattern.numel()} entries, {n_colors} colours"
+        f"Jacobian pattern: {int(pattern.sum())} of {pattern.numel()} entries, {n_colors} colours; "
+        f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs"
     )
     final, ms_by = {}, {}
-    head = f"{'residual':>9} | {'jacobian':>14} | {'batch':>5} | {'ms/frame':>8} | {'cost start':>10} | {'cost end':>9}"
+    head = f"{'residual':>9} | {'jacobian':>24} | {'batch':>5} | {'ms/frame':>8} | {'cost start':>10} | {'cost end':>9}"
     print(head + " | target 20 ms\n" + "-" * (len(head) + 15))
     for kind in kinds:
         for jac in jacs:
             for bsz in args.batch:
                 chunks = [slice(i, min(i + bsz, args.frames)) for i in range(0, args.frames, bsz)]
                 out = {}
-                opts = {"jacobian": jac.split("-")[0], "jac_sparsity": pattern if jac.endswith("sparse") else None}
+                opts = {
+                    "jacobian": jac.split("-")[0],
+                    "jac_sparsity": pattern if "sparse" in jac else None,
+                    "lookahead": jac.endswith("lookahead"),
+                }
 
                 def run(chunks=chunks, kind=kind, out=out, opts=opts):
                     for c in chunks:
@@ -288,7 +297,7 @@ def main() -> None:
                 res_start = torch.cat([out[c.start].history_cost[0] for c in chunks])
                 final[kind, jac, bsz] = torch.cat([out[c.start].x for c in chunks])
                 print(
-                    f"{kind:>9} | {jac:>14} | {bsz:>5} | {ms:>8.1f} | {res_start.median():>10.1f} | "
+                    f"{kind:>9} | {jac:>24} | {bsz:>5} | {ms:>8.1f} | {res_start.median():>10.1f} | "
                     f"{res_cost.median():>9.2f} | {'met' if ms <= 20 else 'missed'}"
                 )
     # scipy baseline on the first frames, float64 model and residuals, FD Jacobian (MINPACK lmdif)
@@ -310,7 +319,7 @@ def main() -> None:
     scipy_ms = float(np.median(reach))
     print(f"\nspeed-up vs scipy reaching the same cost (median {scipy_ms:.0f} ms per frame), target >= 10x:")
     for (kind, jac, bsz), ms in ms_by.items():
-        print(f"  {kind:>9}, {jac:>14} Jacobian, batch {bsz:>3}: {scipy_ms / ms:6.1f}x")
+        print(f"  {kind:>9}, {jac:>24} Jacobian, batch {bsz:>3}: {scipy_ms / ms:6.1f}x")
 
 
 if __name__ == "__main__":
