@@ -281,6 +281,9 @@ def test_fixed_parameters_stay_fixed_and_the_rest_is_optimal():
     ref1 = scipy_lm(lambda v: 1.5 * np.exp(v[0] * t.numpy()) + v[1] - y[1].numpy(), np.array([-0.5, 0.0]))
     np.testing.assert_allclose(res.x[0, :2].numpy(), ref0.x, rtol=1e-7)
     np.testing.assert_allclose(res.x[1, 1:].numpy(), ref1.x, rtol=1e-7, atol=1e-9)
+    # everything fixed: nothing moves, the problems are stationary
+    res = solve(exp_residual(t, y), x0, fixed=torch.ones(3, dtype=torch.bool))
+    assert (res.x == x0).all() and (res.status == 1).all()
     # a (P,) mask applies to every problem
     res = solve(exp_residual(t, y), x0, iterations=20, fixed=torch.tensor([False, True, False]))
     assert (res.x[:, 1] == x0[:, 1]).all() and (res.x[:, [0, 2]] != x0[:, [0, 2]]).all()

@@ -275,15 +275,16 @@ def solve(
         min_damping: floor of ``lambda``; raise it (e.g. to 1e-6) for float32 problems with nearly
             degenerate parameter combinations, where a tiny ``lambda`` gives steps made of rounding noise.
         jac_sparsity: ``(R, P)`` bool, ``True`` where ``d r_i / d x_p`` can be nonzero in any problem (the
-            structure, not the values at one point). Forward mode then needs one tangent per colour of
-            :func:`color_columns` instead of one per parameter (e.g. two hands with their own residuals). An
+            structure, not the values at one point). ``"forward"`` and ``"central"`` then need one tangent
+            (pair of points) per colour of :func:`color_columns` instead of one per parameter (e.g. two hands
+            with their own residuals: 49 colours for the 122 parameters of ``benchmarks/bench_lm.py``). An
             entry outside the pattern MUST be zero: it would corrupt the columns sharing its colour. Ignored
             by an analytic Jacobian and by ``"reverse"``; ``"auto"`` picks forward mode when it is given.
         fd_step: relative step of ``"central"``: ``h = fd_step * max(1, |x_p|)`` (default ``eps^(1/3)`` of
             the dtype: 4.9e-3 in float32, 6.1e-6 in float64).
         lookahead: evaluate the Jacobian at every trial point in the same batched call as its residuals
             (``torch.func`` and ``"central"`` Jacobians): one call per iteration instead of two after an
-            accepted step, a wasted Jacobian after a rejected one. Same iterates; faster when steps are
+            accepted step, a wasted Jacobian after a rejected one. Same iterates up to rounding; faster when steps are
             mostly accepted and the residual is dispatch-bound (small batches, e.g. frame-by-frame tracking).
         jacobian_chunk_size: ``chunk_size`` for ``torch.func.vmap`` over the Jacobian's columns/rows (None:
             all at once; set it to bound memory).
@@ -371,6 +372,9 @@ def solve(
                 got = tuple(jj.shape) if isinstance(jj, Tensor) else type(jj).__name__
                 raise ValueError(f"lm.solve: jacobian must return ({b}, {n_r}, {p}) {dt}, got {got}")
             jj = jj if sqrt_w is None else jj * sqrt_w[:, :, None]
+        elif cols.numel() == 0:  # every parameter fixed
+            jj = torch.zeros(b, n_r, p, dtype=dt, device=dev)
+            rr = weighted(xx) if with_residual else None
         elif mode_j == "forward":
             jj = _jacobian_forward(weighted, xx, cols, jacobian_chunk_size, sparsity, colors, with_residual)
         elif mode_j == "central":
