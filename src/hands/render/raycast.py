@@ -23,7 +23,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-BACKENDS = ("auto", "embree", "trimesh", "numpy")
+# "raster" (render_buffers only, the default there) is the z-buffer rasteriser of hands.render.raster.
+BACKENDS = ("auto", "raster", "embree", "trimesh", "numpy")
 
 # Rays within ~1e-12 rad of a triangle's plane (or degenerate triangles) are not a hit.
 _PARALLEL_EPS = 1e-12
@@ -42,7 +43,8 @@ class RenderBuffers:
             buffer: 0 / 1 for two hands); ``-1`` on background pixels.
         bary: ``(H, W, 3)`` float64, barycentric coordinates of the hit point w.r.t. the three vertices of the
             face (in the face's vertex order); they sum to 1; zeros on background pixels. At a triangle's
-            edges they can lie outside ``[0, 1]`` by about ``1e-6`` since the BVH query runs in float32.
+            edges they can lie outside ``[0, 1]`` by ``1e-12`` (backends ``"raster"``, ``"numpy"``) or by
+            about ``1e-6`` (``"embree"``, whose BVH query runs in float32).
         faces: the ``(F_i, 3)`` int64 face arrays of the rendered meshes, kept so that attributes can be
             interpolated (:func:`hands.render.attributes.interpolate`).
     """
@@ -229,13 +231,15 @@ def first_hit(
         origins: ``(N, 3)`` ray origins.
         directions: ``(N, 3)`` ray directions.
         backend: ``"embree"`` (embreex BVH, float32), ``"trimesh"`` (trimesh's pure-python intersector, needs
-            ``rtree``), ``"numpy"`` (brute force, no extra dependency) or ``"auto"`` (the first available).
+            ``rtree``), ``"numpy"`` (brute force, no extra dependency) or ``"auto"`` (the first available);
+            ``"raster"`` works on camera images only (:func:`render_buffers`) and is refused here.
 
     Returns:
         ``(N,)`` int64 face index, ``-1`` where the ray hits nothing.
     """
-    if backend not in BACKENDS:
-        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+    if backend not in BACKENDS or backend == "raster":
+        choices = tuple(b for b in BACKENDS if b != "raster")
+        raise ValueError(f"first_hit backend must be one of {choices} (raster is for render_buffers), got {backend!r}")
     if backend == "auto":
         backend = available_backends()[0]
     if len(faces) == 0 or len(origins) == 0:
@@ -382,8 +386,11 @@ def render_buffers(
             ``z = near`` (default 0).
         far: optional far clipping depth in metres: hits deeper than ``far`` become background.
         orthographic: scaled orthographic camera ``u = fx x + cx`` (Eq. 7.7) instead of a pinhole.
-        backend: see :func:`first_hit`; here ``"numpy"`` tests every face against the pixels of its projected
-            bounding box (a dependency-free rasterizer, no BVH).
+        backend: ``"raster"`` (the default for ``"auto"``): the vectorised z-buffer rasteriser of
+            :mod:`hands.render.raster`, float64, no BVH, the fastest (about 1.5 ms for two hands at 128 x 128);
+            ``"numpy"``: every face against the pixels of its projected bounding box by Moller-Trumbore (the
+            older dependency-free rasteriser); ``"embree"`` / ``"trimesh"``: ray casting, see :func:`first_hit`.
+            All give the same buffers up to pixel centres within rounding of a triangle's edge.
 
     Returns:
         :class:`RenderBuffers` with ``(H, W)`` ``depth`` (metres, 0 on background), ``face_id``, ``mesh_id``
@@ -421,7 +428,12 @@ def render_buffers(
         all_v, all_f = np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64)
 
     if backend == "auto":
-        backend = available_backends()[0]
+        backend = "raster"
+    if backend == "raster":
+        from hands.render.raster import rasterize
+
+        rays, faces_hit, depth, bary = rasterize(all_v, all_f, K, width, height, orthographic, near, far)
+        return _buffers(rays, faces_hit, depth, bary, face_offset, checked, width, height)
     if backend == "numpy":
         rays, faces_hit = _first_hit_raster(all_v, all_f, K, width, height, orthographic, near)
     else:
@@ -439,8 +451,20 @@ def render_buffers(
         keep &= depth >= near - 1e-9
     if far is not None:
         keep &= depth <= far
-    rays, faces_hit, depth, bary = rays[keep], faces_hit[keep], depth[keep], bary[keep]
+    return _buffers(rays[keep], faces_hit[keep], depth[keep], bary[keep], face_offset, checked, width, height)
 
+
+def _buffers(
+    rays: np.ndarray,
+    faces_hit: np.ndarray,
+    depth: np.ndarray,
+    bary: np.ndarray,
+    face_offset: np.ndarray,
+    checked: list[tuple[np.ndarray, np.ndarray]],
+    width: int,
+    height: int,
+) -> RenderBuffers:
+    """Scatter the hits (flat pixel, global face, depth, barycentrics) into :class:`RenderBuffers`."""
     n = width * height
     depth_buf = np.zeros(n)
     face_buf = np.full(n, -1, dtype=np.int64)
