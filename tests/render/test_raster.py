@@ -38,6 +38,12 @@ def _triangles(buf, meshes) -> tuple[np.ndarray, np.ndarray]:
     return pix, np.stack([meshes[m][0][meshes[m][1][f]] for m, f in ids])
 
 
+def _hit_points(buf, meshes) -> np.ndarray:
+    """``(N, 3)`` hit points (barycentric combination of the face corners) of the covered pixels, row-major."""
+    pix, tri = _triangles(buf, meshes)
+    return np.einsum("pk,pkc->pc", buf.bary.reshape(-1, 3)[pix], tri)
+
+
 def _pixel_bary(buf, K, meshes, orthographic=False) -> np.ndarray:
     """``(H, W)`` float64: min barycentric of each covered pixel's ray w.r.t. its face (float64), inf elsewhere."""
     origins, dirs = camera_rays(K, buf.width, buf.height, orthographic)
@@ -84,8 +90,8 @@ def test_two_hands_agree_with_ray_casting(reference, left_shift, width, height):
     np.testing.assert_allclose(new.bary[new.mask].sum(-1), 1.0, atol=1e-12)
     assert new.bary[new.mask].min() >= -1e-12
     # the hit point of every covered pixel lies on that pixel's ray at the rendered depth
-    pix, tri = _triangles(new, meshes)
-    points = np.einsum("pk,pkc->pc", new.bary.reshape(-1, 3)[pix], tri)
+    pix = np.flatnonzero(new.mask)
+    points = _hit_points(new, meshes)
     np.testing.assert_allclose(points[:, 2], new.depth.flat[pix], atol=1e-12)
     np.testing.assert_allclose(project(points, K), np.stack([pix % width, pix // width], 1), atol=1e-9)
 
@@ -124,10 +130,27 @@ def test_shared_edge_through_pixel_centres_leaves_no_crack():
     assert (b.face_id[np.triu_indices(21, 1)] == 0).all() and (b.face_id[np.tril_indices(21, -1)] == 1).all()
 
 
+def test_tilted_grid_with_vertices_on_pixel_centres_is_watertight():
+    # a 12 x 12 vertex grid on the plane z = 0.5 + 0.3 x - 0.2 y whose vertices project exactly onto the pixel
+    # centres (3 + 2i, 3 + 2j): every centre on a shared edge or vertex must still be covered (rounding makes
+    # about 70 of them fall just outside every face without the 1e-12 edge tolerance)
+    K = np.array([[120.0, 0.0, 13.3], [0.0, 126.0, 11.7], [0.0, 0.0, 1.0]])
+    cc, rr = np.meshgrid(np.arange(12) * 2 + 3.0, np.arange(12) * 2 + 3.0)
+    rays = np.stack([cc.ravel(), rr.ravel(), np.ones(144)], 1) @ np.linalg.inv(K).T
+    v = rays * (0.5 / (1.0 - 0.3 * rays[:, 0] + 0.2 * rays[:, 1]))[:, None]
+    idx = np.arange(144).reshape(12, 12)
+    q = np.stack([idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, 1:].ravel(), idx[1:, :-1].ravel()], 1)
+    mesh = (v, np.concatenate([q[:, [0, 1, 2]], q[:, [0, 2, 3]]]))
+    b = render_buffers([mesh], K, 30, 30)
+    assert b.mask[3:26, 3:26].all() and b.mask.sum() == 23 * 23
+    np.testing.assert_allclose(project(_hit_points(b, [mesh]), K), np.stack(np.nonzero(b.mask)[::-1], 1), atol=1e-9)
+
+
 @pytest.mark.parametrize("reference", REFERENCES)
 def test_faces_behind_the_camera_and_partly_outside_the_image(reference):
-    # a floor-like quad from z = -0.3 (behind the camera) to z = 0.9, much wider than the view, plus a sphere
-    quad = np.array([[-1.0, 0.1, -0.3], [1.0, 0.1, -0.3], [1.0, 0.1, 0.9], [-1.0, 0.1, 0.9]])
+    # a floor-like quad from z = -2 (behind the camera: the rays above the horizon meet its plane there, at
+    # t < 0) to z = 0.9, much wider than the view, plus a sphere
+    quad = np.array([[-1.0, 0.1, -2.0], [1.0, 0.1, -2.0], [1.0, 0.1, 0.9], [-1.0, 0.1, 0.9]])
     quad_f = np.array([[0, 1, 2], [0, 2, 3]])
     m = trimesh.creation.icosphere(subdivisions=2, radius=0.05)
     ball = (np.asarray(m.vertices) + [0.02, 0.05, 0.35], np.asarray(m.faces))
@@ -173,6 +196,35 @@ def test_degenerate_and_edge_on_triangles_are_never_hit():
     np.testing.assert_array_equal(got.mask, alone.mask)
     assert (got.face_id[got.mask] == 3).all()
     np.testing.assert_array_equal(got.depth, alone.depth)
+
+
+def test_triangles_edge_on_to_the_camera_are_never_hit():
+    # 40 triangles, each in a plane through the camera centre spanned by two pixel rays: the rays of the pixels
+    # on that plane's image line graze it (|det| ~ 1e-18 from rounding, garbage barycentrics), all others
+    # meet it only at the camera centre; without the parallel test about half of them show spurious pixels
+    K = np.array([[60.0, 0.0, 16.0], [0.0, 66.0, 16.0], [0.0, 0.0, 1.0]])
+    _, dirs = camera_rays(K, 33, 33)
+    rng = np.random.default_rng(1)
+    pairs = rng.integers(0, 33 * 33, (40, 2))
+    depth = rng.uniform(0.3, 0.6, (40, 3))
+    tri = np.stack([dirs[pairs[:, 0]], dirs[pairs[:, 1]], (dirs[pairs[:, 0]] + dirs[pairs[:, 1]]) * 0.65], 1)
+    v = (tri * depth[..., None]).reshape(-1, 3)
+    b = render_buffers([(v, np.arange(120).reshape(40, 3))], K, 33, 33)
+    assert not b.mask.any()
+
+
+def test_near_and_far_cut_through_a_face():
+    # plane z = 0.5 + 0.3 x: column c sees depth 0.5 / (1 - 0.3 (c - cx) / f), >= 0.5 exactly where c >= cx
+    x = np.array([-0.3, 0.3, 0.3, -0.3])
+    y = np.array([-0.3, -0.3, 0.3, 0.3])
+    v = np.stack([x, y, 0.5 + 0.3 * x], axis=1)
+    f = np.array([[0, 1, 2], [0, 2, 3]])
+    K = _k(80.0, 20.5, 16.0)
+    right = np.broadcast_to(np.arange(40) > 20.5, (32, 40))
+    np.testing.assert_array_equal(render_buffers([(v, f)], K, 40, 32, near=0.5).mask, right)
+    np.testing.assert_array_equal(render_buffers([(v, f)], K, 40, 32, far=0.5).mask, ~right)
+    # orthographic: column c sees x = (c - cx) / fx, the same half (the plane covers the whole image)
+    np.testing.assert_array_equal(render_buffers([(v, f)], K, 40, 32, near=0.5, orthographic=True).mask, right)
 
 
 def test_orthographic_tilted_plane_depth_is_hand_computed():
