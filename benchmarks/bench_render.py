@@ -1,11 +1,13 @@
-"""Benchmark of hands.render: a 128 x 128 two-hand frame and the differentiable interpolation.
+"""Benchmark of hands.render: two-hand frames at 128 x 128 and 256 x 256 and the differentiable interpolation.
 
-Run:  python benchmarks/bench_render.py [--frames 50] [--size 128]
+Run:  python benchmarks/bench_render.py [--frames 50] [--size 128 256]
 
-Prints ms per frame for the Embree ray caster (depth + face ids + barycentrics + hand labels), the same frame
-with trimesh's pure-python intersector (the baseline, measured in the same run) and their ratio, and the
-torch interpolation / depth (forward + backward) for fixed visibility. Uses the built-in hand when its asset
-is present, else two icospheres of 1280 faces each (printed).
+Prints ms per frame (mean and min over the frames; the min is less affected by other load on the machine) of
+the depth + face-id + barycentric + hand-label buffers from the z-buffer rasteriser (``backend="raster"``, the
+default), the Embree ray caster (the previous default), the older numpy rasteriser and trimesh's pure-python
+intersector, with the ratios against the rasteriser measured in the same run; then the torch interpolation /
+depth (forward + backward) for fixed visibility. Uses the built-in hand when its asset is present, else two
+icospheres of 1280 faces each (printed).
 """
 
 from __future__ import annotations
@@ -51,53 +53,88 @@ def two_hands() -> tuple[str, list[tuple[np.ndarray, np.ndarray]], list[np.ndarr
 
 
 def per_frame_ms(fn, frames: int) -> float:
+    return frame_times_ms(fn, frames)[0]
+
+
+def frame_times_ms(fn, frames: int) -> tuple[float, float]:
+    """Mean and min ms per call of ``fn(i)`` over ``frames`` calls after one warm-up call."""
     fn(0)  # warm-up (imports, caches)
-    t0 = time.perf_counter()
+    times = []
     for i in range(frames):
+        t0 = time.perf_counter()
         fn(i + 1)
-    return (time.perf_counter() - t0) / frames * 1e3
+        times.append(time.perf_counter() - t0)
+    return float(np.mean(times)) * 1e3, float(np.min(times)) * 1e3
+
+
+def compare_buffers(meshes, K: np.ndarray, s: int, frames: int, baseline_frames: int) -> None:
+    """Rasteriser vs each ray caster on one frame: time per frame (mean / min) and agreement."""
+    print(f"\n--- image {s} x {s} ---")
+
+    def moved(i: int) -> list[tuple[np.ndarray, np.ndarray]]:
+        # a new pose every frame, so nothing (no BVH) is reused between frames
+        return [(v + [1e-4 * i, 0.0, 0.0], f) for v, f in meshes]
+
+    def frame(backend: str):
+        return lambda i: render_buffers(moved(i), K, s, s, backend=backend)
+
+    counts = {"raster": frames, "embree": frames, "numpy": max(1, frames // 5), "trimesh": baseline_frames}
+    counts = {b: n for b, n in counts.items() if b == "raster" or b in available_backends()}
+    # interleave the backends in rounds so that changing load on the machine hits all of them alike
+    times: dict[str, list[tuple[float, float]]] = {b: [] for b in counts}
+    rounds = 3
+    for _ in range(rounds):
+        for b, n in counts.items():
+            times[b].append(frame_times_ms(frame(b), max(1, n // rounds)))
+    ref = render_buffers(meshes, K, s, s)
+    print(f"visible pixels: {int(ref.mask.sum())} ({int((ref.mesh_id == 0).sum())} / {int((ref.mesh_id == 1).sum())})")
+    mean = {b: float(np.mean([t[0] for t in ts])) for b, ts in times.items()}
+    best = {b: float(np.min([t[1] for t in ts])) for b, ts in times.items()}
+    label = {"raster": "raster (default)", "embree": "embree (old default)", "numpy": "numpy rasteriser (old)"}
+    for b in times:
+        other = render_buffers(meshes, K, s, s, backend=b)
+        both = ref.mask & other.mask
+        agree = (ref.face_id == other.face_id)[both].mean() if both.any() else 1.0
+        ratio = (
+            ""
+            if b == "raster"
+            else f"  raster {mean[b] / mean['raster']:5.1f}x faster (min: {best[b] / best['raster']:.1f}x)"
+        )
+        print(
+            f"render_buffers {label.get(b, b + ' pure-python'):24s} {mean[b]:8.2f} ms/frame (min {best[b]:7.2f})"
+            f"{ratio}; face ids agree on {100 * agree:.2f} % of covered pixels, masks differ on "
+            f"{int((ref.mask != other.mask).sum())}"
+        )
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=50)
     parser.add_argument("--baseline-frames", type=int, default=3)
-    parser.add_argument("--size", type=int, default=128)
+    parser.add_argument("--size", type=int, nargs="+", default=[128, 256], help="image sizes (square)")
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1: per-frame work)")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     what, meshes, colors = two_hands()
-    s = args.size
-    K = np.array([[180.0 * s / 128, 0.0, (s - 1) / 2], [0.0, 180.0 * s / 128, (s - 1) / 2], [0.0, 0.0, 1.0]])
-    print(f"scene: {what}; image {s} x {s}; backends available: {', '.join(available_backends())}")
+    print(f"scene: {what}; backends available: raster, {', '.join(available_backends())}")
     print(f"torch threads: {torch.get_num_threads()}")
+    for s in args.size:
+        K = np.array([[180.0 * s / 128, 0.0, (s - 1) / 2], [0.0, 180.0 * s / 128, (s - 1) / 2], [0.0, 0.0, 1.0]])
+        compare_buffers(meshes, K, s, args.frames, args.baseline_frames)
+        if "embree" in available_backends():
+            origins, dirs = camera_rays(K, s, s)
+            all_v = np.concatenate([v for v, _ in meshes])
+            all_f = np.concatenate([meshes[0][1], meshes[1][1] + len(meshes[0][0])])
 
-    def moved(i: int) -> list[tuple[np.ndarray, np.ndarray]]:
-        # a new pose every frame, so no BVH is reused between frames
-        return [(v + [1e-4 * i, 0.0, 0.0], f) for v, f in meshes]
+            def bvh(i: int, all_v=all_v, all_f=all_f, origins=origins, dirs=dirs) -> None:
+                first_hit(all_v + [1e-4 * i, 0, 0], all_f, origins, dirs, "embree")
 
-    def frame(backend: str):
-        return lambda i: render_buffers(moved(i), K, s, s, backend=backend)
+            print(f"  embree first_hit alone on all {s * s} rays: {per_frame_ms(bvh, args.frames):8.2f} ms/frame")
 
-    embree_ms = per_frame_ms(frame("embree"), args.frames)
+    s = args.size[0]
+    print(f"\n--- attributes at {s} x {s} ---")
+    K = np.array([[180.0 * s / 128, 0.0, (s - 1) / 2], [0.0, 180.0 * s / 128, (s - 1) / 2], [0.0, 0.0, 1.0]])
     buf = render_buffers(meshes, K, s, s)
-    print(f"visible pixels: {int(buf.mask.sum())} ({int((buf.mesh_id == 0).sum())} / {int((buf.mesh_id == 1).sum())})")
-
-    origins, dirs = camera_rays(K, s, s)
-    all_v = np.concatenate([v for v, _ in meshes])
-    all_f = np.concatenate([meshes[0][1], meshes[1][1] + len(meshes[0][0])])
-    bvh_ms = per_frame_ms(lambda i: first_hit(all_v + [1e-4 * i, 0, 0], all_f, origins, dirs, "embree"), args.frames)
-    print(f"render_buffers, embree:              {embree_ms:8.2f} ms/frame")
-    print(f"  first_hit alone on all {s * s} rays:   {bvh_ms:8.2f} ms/frame  (BVH build + query)")
-    if "trimesh" in available_backends():
-        base_ms = per_frame_ms(frame("trimesh"), args.baseline_frames)
-        print(f"render_buffers, trimesh pure-python: {base_ms:8.2f} ms/frame  (baseline)")
-        print(f"speed-up embree vs trimesh pure-python: {base_ms / embree_ms:.1f}x")
-    else:
-        print("trimesh pure-python baseline skipped: needs the 'rtree' package")
-    numpy_ms = per_frame_ms(frame("numpy"), max(1, args.frames // 5))
-    print(f"render_buffers, numpy rasterizer:    {numpy_ms:8.2f} ms/frame  (fallback without embreex)")
-
     interp_ms = per_frame_ms(lambda i: interpolate(buf, colors), args.frames)
     print(f"interpolate (numpy, 3 ch):           {interp_ms:8.2f} ms/frame")
 

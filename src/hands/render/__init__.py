@@ -1,8 +1,9 @@
 """Rendering by ray casting: depth, face-id, hand-label and barycentric buffers, attributes, gradients.
 
-``render_buffers`` (numpy + Embree) decides visibility; ``interpolate`` / ``uv_lookup`` turn the buffers into
-dense-matching colours, relative depth, normals or textures (Eq. 3.12); the ``*_torch`` functions recompute
-the same quantities in torch for fixed visibility, with gradients to vertices, attributes, textures (Eq. 7.7).
+``render_buffers`` (a numpy z-buffer rasteriser by default, or ray casting with Embree) decides visibility;
+``interpolate`` / ``uv_lookup`` turn the buffers into dense-matching colours, relative depth, normals or textures
+(Eq. 3.12); the ``*_torch`` functions recompute the same quantities in torch for fixed visibility, with gradients
+to vertices, attributes, textures (Eq. 7.7).
 The torch functions are imported lazily so that ``import hands.render`` does not import torch.
 """
 

@@ -198,8 +198,6 @@ def rasterize(
     parallel = area2 * _PARALLEL_EPS  # |det| threshold without the ray length |d| (per pixel below)
     c0, r0, ncol, nrow = _pixel_boxes(vertices, faces, K, width, height, orthographic, near, far)
     counts = ncol * nrow
-    lo_depth = 0.0 if near is None else near
-    hi_depth = np.inf if far is None else far
 
     parts = []
     ends = np.cumsum(counts)
@@ -208,44 +206,13 @@ def rasterize(
         # the next run of faces with at most max_pairs pairs (at least one face)
         base = ends[start - 1] if start else 0
         stop = max(int(np.searchsorted(ends, base + max_pairs, side="right")), start + 1)
-        chunk_counts = counts[start:stop]
-        total = int(chunk_counts.sum())
-        if total:
-            face = np.repeat(np.arange(start, stop), chunk_counts)
-            first = np.cumsum(chunk_counts) - chunk_counts
-            local = np.arange(total) - np.take(first, face - start)  # pair's index inside its face's box
-            cols = np.take(ncol, face)
-            dr = local // cols
-            row = np.take(r0, face) + dr
-            col = np.take(c0, face) + local - dr * cols
-            pix = row * width + col
-            # (P, 4): det, det b1, det b2, det t at the pixel centres (np.take is faster than fancy indexing)
-            val = np.take(coef[0], face, axis=0)
-            val *= col.astype(np.float64)[:, None]
-            tmp = np.take(coef[1], face, axis=0)
-            tmp *= row.astype(np.float64)[:, None]
-            val += tmp
-            val += np.take(coef[2], face, axis=0)
-            det = val[:, 0]
-            with np.errstate(divide="ignore", invalid="ignore"):
-                val[:, 1:] *= (1.0 / det)[:, None]  # inf / nan where det = 0: removed by the parallel test
-                b1, b2, t = val[:, 1], val[:, 2], val[:, 3]
-                b0 = 1.0 - b1 - b2
-            hit = np.abs(det) > np.take(parallel, face) * np.take(ray_norm, pix)
-            hit &= b0 >= -_EDGE_EPS
-            hit &= b1 >= -_EDGE_EPS
-            hit &= b2 >= -_EDGE_EPS
-            hit &= t > 0.0
-            if near is not None:
-                hit &= t >= lo_depth
-            if far is not None:
-                hit &= t <= hi_depth
-            keep = np.flatnonzero(hit)
-            parts.append((pix[keep], face[keep], t[keep], b0[keep], b1[keep], b2[keep]))
+        if ends[stop - 1] > base:
+            parts.append(_chunk_hits(coef, parallel, ray_norm, c0, r0, ncol, counts, start, stop, width, near, far))
         start = stop
     if not parts:
         return empty, empty, np.zeros(0), np.zeros((0, 3))
-    pix, face, t, b0, b1, b2 = (np.concatenate(a) for a in zip(*parts, strict=True))
+    pix, face, val = (np.concatenate(a) for a in zip(*parts, strict=True))
+    t = val[:, 3]
 
     # z-buffer: nearest depth per pixel, then the lowest face index among exact ties
     zbuf = np.full(n_pix, np.inf)
@@ -258,4 +225,53 @@ def rasterize(
     slot = np.empty(n_pix, dtype=np.int64)
     slot[pix[sel]] = sel
     sel = slot[pixels]  # in ascending pixel order
-    return pixels, face[sel], t[sel], np.stack([b0[sel], b1[sel], b2[sel]], axis=1)
+    bary = np.empty((len(sel), 3))
+    bary[:, 1:] = val[sel, 1:3]
+    bary[:, 0] = 1.0 - bary[:, 1] - bary[:, 2]
+    return pixels, face[sel], t[sel], bary
+
+
+def _chunk_hits(
+    coef: np.ndarray,
+    parallel: np.ndarray,
+    ray_norm: np.ndarray,
+    c0: np.ndarray,
+    r0: np.ndarray,
+    ncol: np.ndarray,
+    counts: np.ndarray,
+    start: int,
+    stop: int,
+    width: int,
+    near: float | None,
+    far: float | None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Candidate pairs of faces ``start:stop`` and the ones that hit: ``pix (N,)``, ``face (N,)``, ``(N, 4)``
+    ``(det, b1, b2, t)``."""
+    chunk_counts = counts[start:stop]
+    face = np.repeat(np.arange(start, stop), chunk_counts)
+    first = np.cumsum(chunk_counts) - chunk_counts
+    local = np.arange(len(face)) - np.take(first, face - start)  # the pair's index inside its face's box
+    cols = np.take(ncol, face)
+    dr = local // cols
+    row = np.take(r0, face) + dr
+    col = np.take(c0, face) + local - dr * cols
+    pix = row * width + col
+    # (P, 4): det, det b1, det b2, det t at the pixel centres (np.take is faster than fancy indexing)
+    val = np.take(coef[0], face, axis=0)
+    val *= col.astype(np.float64)[:, None]
+    tmp = np.take(coef[1], face, axis=0)
+    tmp *= row.astype(np.float64)[:, None]
+    val += tmp
+    val += np.take(coef[2], face, axis=0)
+    det = val[:, 0]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        val[:, 1:] *= (1.0 / det)[:, None]  # inf / nan where det = 0: removed by the parallel test
+        b1, b2, t = val[:, 1], val[:, 2], val[:, 3]
+        hit = b1 + b2 <= 1.0 + _EDGE_EPS  # b0 = 1 - b1 - b2 >= -eps
+    hit &= np.minimum(b1, b2) >= -_EDGE_EPS
+    hit &= t > (np.nextafter(near, -np.inf) if near else 0.0)  # t > 0 and t >= near
+    if far is not None:
+        hit &= t <= far
+    hit &= np.abs(det) > np.take(parallel, face) * np.take(ray_norm, pix)
+    keep = np.flatnonzero(hit)
+    return np.take(pix, keep), np.take(face, keep), np.take(val, keep, axis=0)

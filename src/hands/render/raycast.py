@@ -1,10 +1,12 @@
 """Depth, face-id, hand-label and barycentric buffers of triangle meshes by ray casting.
 
 One ray per pixel is cast from an OpenCV pinhole camera (x right, y down, z forward, metres) and the nearest
-triangle of all meshes in the scene is kept. The BVH query runs in Embree (``embreex`` through
-``trimesh.ray.ray_pyembree``); it only supplies the index of the hit triangle. Depth and barycentric
-coordinates are then recomputed in float64 by a Moller-Trumbore intersection of the pixel ray with that
-triangle, exactly as the differentiable path in :mod:`hands.render.differentiable` does it in torch.
+triangle of all meshes in the scene is kept. By default :func:`render_buffers` finds it with the z-buffer
+rasteriser of :mod:`hands.render.raster`, which evaluates the same float64 ray-triangle intersection for the
+pixels of each face's projected bounding box (no BVH to build). With ``backend="embree"`` a BVH query in Embree
+(``embreex`` through ``trimesh.ray.ray_pyembree``) supplies the index of the hit triangle; depth and
+barycentric coordinates are then recomputed in float64 by a Moller-Trumbore intersection of the pixel ray with
+that triangle, exactly as the differentiable path in :mod:`hands.render.differentiable` does it in torch.
 
 Pixel convention (the one of the project: :mod:`hands.models.camera`, :mod:`hands.data.depth`,
 :mod:`hands.data.quadtree`, OpenCV): the centre of pixel
@@ -387,7 +389,7 @@ def render_buffers(
         far: optional far clipping depth in metres: hits deeper than ``far`` become background.
         orthographic: scaled orthographic camera ``u = fx x + cx`` (Eq. 7.7) instead of a pinhole.
         backend: ``"raster"`` (the default for ``"auto"``): the vectorised z-buffer rasteriser of
-            :mod:`hands.render.raster`, float64, no BVH, the fastest (about 1.5 ms for two hands at 128 x 128);
+            :mod:`hands.render.raster`, float64, no BVH, the fastest (``benchmarks/bench_render.py``);
             ``"numpy"``: every face against the pixels of its projected bounding box by Moller-Trumbore (the
             older dependency-free rasteriser); ``"embree"`` / ``"trimesh"``: ray casting, see :func:`first_hit`.
             All give the same buffers up to pixel centres within rounding of a triangle's edge.
