@@ -68,29 +68,32 @@ def face_coefficients(
         orthographic: parallel rays along ``+z`` from the plane ``z = 0`` instead of a pinhole.
 
     Returns:
-        ``(3, F, 4)`` float64 ``C``: at the pixel centre ``(u, v)`` (column ``u``, row ``v``),
-        ``u C[0, f] + v C[1, f] + C[2, f]`` is ``(det, det * b1, det * b2, det * t)`` of the pixel's ray and
-        face ``f`` (see the module docstring); ``t`` is the hit's depth (camera-frame ``z``) since every ray's
-        origin has ``z = 0`` and its direction ``z = 1``. And ``(F,)`` float64 ``|e1 x e2|`` (twice the face's
-        area, m^2).
+        ``(3, 4, F)`` float64 ``C``: at the pixel centre ``(u, v)`` (column ``u``, row ``v``),
+        ``u C[0, :, f] + v C[1, :, f] + C[2, :, f]`` is ``(det, det * b1, det * b2, det * t)`` of the pixel's ray
+        and face ``f`` (see the module docstring); ``t`` is the hit's depth (camera-frame ``z``) since every
+        ray's origin has ``z = 0`` and its direction ``z = 1``. And ``(F,)`` float64 ``|e1 x e2|`` (twice the
+        face's area, m^2).
     """
     o_map, d_map = _ray_maps(K, orthographic)
-    tri = vertices[faces]
+    nf = len(faces)
+    # component-major (3 coordinates, 3 corners, F): every array below is a contiguous row per coordinate
+    tri = np.take(np.ascontiguousarray(vertices.T), np.ascontiguousarray(faces.T), axis=1)
     v0 = tri[:, 0]
     e1 = tri[:, 1] - v0
     e2 = tri[:, 2] - v0
-    n = _cross(e1, e2)
-    coef = np.empty((len(faces), 4, 3))
-    coef[:, 0] = -n @ d_map  # d . (e2 x e1) = -(D^T n) . p
-    coef[:, 1] = _cross(v0, e2) @ d_map  # -v0 . (d x e2) = d . (v0 x e2)
-    coef[:, 2] = _cross(e1, v0) @ d_map  # d . (-v0 x e1)
-    coef[:, 3] = n @ o_map  # o . n ...
-    coef[:, 3, 2] -= np.einsum("ij,ij->i", v0, n)  # ... - v0 . n
+    # -n = e2 x e1, v0 x e2, e1 x v0 in one call: det = d . (e2 x e1), det b1 = -v0 . (d x e2) = d . (v0 x e2),
+    # det b2 = d . (-v0 x e1) = d . (e1 x v0); each is (D^T w) . p
+    w = _cross(np.concatenate([e2, v0, e1], axis=1), np.concatenate([e1, e2, v0], axis=1))  # (3, 3F)
+    neg_n = w[:, :nf]
+    coef = np.empty((3, 4, nf))  # ([u, v, 1], [det, det b1, det b2, det t], F)
+    coef[:, :3] = (d_map.T @ w).reshape(3, 3, nf)
+    coef[:, 3] = -o_map.T @ neg_n  # det t = (o - v0) . n = (O^T n) . p - v0 . n
+    coef[2, 3] += np.einsum("if,if->f", v0, neg_n)
     if orthographic:  # o depends on p while d is constant: add the o-terms of det b1 and det b2
-        d0 = np.array([[0.0, 0.0, 1.0]])
-        coef[:, 1] += _cross(d0, e2) @ o_map  # o . (d x e2)
-        coef[:, 2] += _cross(e1, d0) @ o_map  # d . (o x e1) = o . (e1 x d)
-    return np.ascontiguousarray(coef.transpose(2, 0, 1)), np.sqrt(np.einsum("ij,ij->i", n, n))
+        d0 = np.array([[0.0], [0.0], [1.0]])
+        coef[:, 1] += o_map.T @ _cross(d0, e2)  # o . (d x e2)
+        coef[:, 2] += o_map.T @ _cross(e1, d0)  # d . (o x e1) = o . (e1 x d)
+    return coef, np.sqrt(np.einsum("if,if->f", neg_n, neg_n))
 
 
 def _min3(a: np.ndarray) -> np.ndarray:
@@ -103,11 +106,11 @@ def _max3(a: np.ndarray) -> np.ndarray:
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Row-wise cross product of two ``(N, 3)`` arrays (``np.cross`` without its axis handling)."""
+    """Cross product of two ``(3, N)`` component-major arrays (``np.cross`` without its axis handling)."""
     out = np.empty(np.broadcast_shapes(a.shape, b.shape))
-    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
-    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
-    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    out[0] = a[1] * b[2] - a[2] * b[1]
+    out[1] = a[2] * b[0] - a[0] * b[2]
+    out[2] = a[0] * b[1] - a[1] * b[0]
     return out
 
 
@@ -126,31 +129,32 @@ def _pixel_boxes(
     Faces that cannot be hit (wholly behind the camera or outside ``[near, far]``) get an empty box; faces
     reaching behind a pinhole camera project without bound and get the whole image.
     """
-    z = vertices[:, 2][faces]  # (F, 3)
-    zmin, zmax = _min3(z), _max3(z)
+    x, y, z = (np.ascontiguousarray(vertices[:, i]) for i in range(3))
+    z_f = np.take(z, faces)  # (F, 3); np.take on 1-D columns is much faster than fancy indexing
+    zmin, zmax = _min3(z_f), _max3(z_f)
     if orthographic:
-        uv = vertices[:, :2] @ K[:2, :2].T + K[:2, 2]
+        u = K[0, 0] * x + K[0, 1] * y + K[0, 2]
+        v = K[1, 1] * y + K[1, 2]
         bounded = np.ones(len(faces), dtype=bool)
-        alive = zmax > 0.0
     else:
-        in_front = vertices[:, 2] > _Z_EPS
-        zs = np.where(in_front, vertices[:, 2], 1.0)
-        uv = (vertices[:, :2] @ K[:2, :2].T) / zs[:, None] + K[:2, 2]
+        inv_z = 1.0 / np.where(z > _Z_EPS, z, 1.0)
+        u = (K[0, 0] * x + K[0, 1] * y) * inv_z + K[0, 2]
+        v = K[1, 1] * y * inv_z + K[1, 2]
         bounded = zmin > _Z_EPS
-        alive = zmax > 0.0
+    alive = zmax > 0.0
     if near is not None:
         alive &= zmax >= near
     if far is not None:
         alive &= zmin <= far
-    tri_uv = uv[faces]  # (F, 3, 2)
-    lo = np.ceil(_min3(tri_uv) - _BOX_EPS)
-    hi = np.floor(_max3(tri_uv) + _BOX_EPS)
-    size = np.array([width, height])
-    # clip in float first: a vertex just in front of the camera can project beyond the int64 range
-    lo = np.where(bounded[:, None], np.clip(lo, 0, size), 0).astype(np.int64)
-    hi = np.where(bounded[:, None], np.clip(hi, -1, size - 1), size - 1).astype(np.int64)
-    ext = np.where(alive[:, None], np.maximum(hi - lo + 1, 0), 0)
-    return lo[:, 0], lo[:, 1], ext[:, 0], ext[:, 1]
+    out = []
+    for coord, size in ((u, width), (v, height)):
+        c_f = np.take(coord, faces)  # (F, 3)
+        # clip in float first: a vertex just in front of the camera can project beyond the int64 range
+        lo = np.clip(np.ceil(_min3(c_f) - _BOX_EPS), 0, size).astype(np.int64)
+        hi = np.clip(np.floor(_max3(c_f) + _BOX_EPS), -1, size - 1).astype(np.int64)
+        ext = np.where(bounded, np.maximum(hi - lo + 1, 0), size)  # unbounded: the whole image
+        out += [np.where(bounded, lo, 0), np.where(alive, ext, 0)]
+    return out[0], out[2], out[1], out[3]
 
 
 def rasterize(
@@ -192,7 +196,7 @@ def rasterize(
     empty = np.zeros(0, dtype=np.int64)
     if len(faces) == 0 or n_pix == 0:
         return empty, empty, np.zeros(0), np.zeros((0, 3))
-    coef, area2 = face_coefficients(vertices, faces, K, orthographic)  # (3, F, 4), (F,)
+    coef, area2 = face_coefficients(vertices, faces, K, orthographic)  # (3, 4, F), (F,)
     k_bytes = K.tobytes()
     ray_norm = _ray_norms(k_bytes, int(width), int(height), bool(orthographic))
     parallel = area2 * _PARALLEL_EPS  # |det| threshold without the ray length |d| (per pixel below)
@@ -211,8 +215,9 @@ def rasterize(
         start = stop
     if not parts:
         return empty, empty, np.zeros(0), np.zeros((0, 3))
-    pix, face, val = (np.concatenate(a) for a in zip(*parts, strict=True))
-    t = val[:, 3]
+    pix, face = (np.concatenate(a) for a in list(zip(*parts, strict=True))[:2])
+    val = np.concatenate([p[2] for p in parts], axis=1)  # (4, N): det, b1, b2, t
+    t = val[3]
 
     # z-buffer: nearest depth per pixel, then the lowest face index among exact ties
     zbuf = np.full(n_pix, np.inf)
@@ -226,7 +231,8 @@ def rasterize(
     slot[pix[sel]] = sel
     sel = slot[pixels]  # in ascending pixel order
     bary = np.empty((len(sel), 3))
-    bary[:, 1:] = val[sel, 1:3]
+    bary[:, 1] = val[1, sel]
+    bary[:, 2] = val[2, sel]
     bary[:, 0] = 1.0 - bary[:, 1] - bary[:, 2]
     return pixels, face[sel], t[sel], bary
 
@@ -245,7 +251,7 @@ def _chunk_hits(
     near: float | None,
     far: float | None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Candidate pairs of faces ``start:stop`` and the ones that hit: ``pix (N,)``, ``face (N,)``, ``(N, 4)``
+    """Candidate pairs of faces ``start:stop`` and the ones that hit: ``pix (N,)``, ``face (N,)``, ``(4, N)``
     ``(det, b1, b2, t)``."""
     chunk_counts = counts[start:stop]
     face = np.repeat(np.arange(start, stop), chunk_counts)
@@ -256,17 +262,17 @@ def _chunk_hits(
     row = np.take(r0, face) + dr
     col = np.take(c0, face) + local - dr * cols
     pix = row * width + col
-    # (P, 4): det, det b1, det b2, det t at the pixel centres (np.take is faster than fancy indexing)
-    val = np.take(coef[0], face, axis=0)
-    val *= col.astype(np.float64)[:, None]
-    tmp = np.take(coef[1], face, axis=0)
-    tmp *= row.astype(np.float64)[:, None]
+    # (4, P): det, det b1, det b2, det t at the pixel centres (np.take is faster than fancy indexing)
+    val = np.take(coef[0], face, axis=1)
+    val *= col.astype(np.float64)
+    tmp = np.take(coef[1], face, axis=1)
+    tmp *= row.astype(np.float64)
     val += tmp
-    val += np.take(coef[2], face, axis=0)
-    det = val[:, 0]
+    val += np.take(coef[2], face, axis=1)
+    det = val[0]
     with np.errstate(divide="ignore", invalid="ignore"):
-        val[:, 1:] *= (1.0 / det)[:, None]  # inf / nan where det = 0: removed by the parallel test
-        b1, b2, t = val[:, 1], val[:, 2], val[:, 3]
+        val[1:] *= 1.0 / det  # inf / nan where det = 0: removed by the parallel test
+        b1, b2, t = val[1], val[2], val[3]
         hit = b1 + b2 <= 1.0 + _EDGE_EPS  # b0 = 1 - b1 - b2 >= -eps
     hit &= np.minimum(b1, b2) >= -_EDGE_EPS
     hit &= t > (np.nextafter(near, -np.inf) if near else 0.0)  # t > 0 and t >= near
@@ -274,4 +280,4 @@ def _chunk_hits(
         hit &= t <= far
     hit &= np.abs(det) > np.take(parallel, face) * np.take(ray_norm, pix)
     keep = np.flatnonzero(hit)
-    return np.take(pix, keep), np.take(face, keep), np.take(val, keep, axis=0)
+    return np.take(pix, keep), np.take(face, keep), np.take(val, keep, axis=1)
