@@ -80,12 +80,14 @@ def compare_buffers(meshes, K: np.ndarray, s: int, frames: int, baseline_frames:
 
     counts = {"raster": frames, "embree": frames, "numpy": max(1, frames // 5), "trimesh": baseline_frames}
     counts = {b: n for b, n in counts.items() if b == "raster" or b in available_backends()}
-    # interleave the backends in rounds so that changing load on the machine hits all of them alike
+    # interleave the backends in rounds so that changing load on the machine hits all of them alike (a
+    # backend with fewer frames than rounds runs in the first round only)
     times: dict[str, list[tuple[float, float]]] = {b: [] for b in counts}
     rounds = 3
-    for _ in range(rounds):
+    for i in range(rounds):
         for b, n in counts.items():
-            times[b].append(frame_times_ms(frame(b), max(1, n // rounds)))
+            if n >= rounds or i == 0:
+                times[b].append(frame_times_ms(frame(b), n // rounds if n >= rounds else n))
     ref = render_buffers(meshes, K, s, s)
     print(f"visible pixels: {int(ref.mask.sum())} ({int((ref.mesh_id == 0).sum())} / {int((ref.mesh_id == 1).sum())})")
     mean = {b: float(np.mean([t[0] for t in ts])) for b, ts in times.items()}
