@@ -2,7 +2,8 @@
 
 Run:  python benchmarks/bench_render.py [--frames 50] [--size 128 256]
 
-Prints ms per frame (mean and min over the frames; the min is less affected by other load on the machine) of
+Prints ms per frame (wall-clock mean and min over the frames, and the mean CPU time of the process: the min and
+the CPU time are less affected by other load on the machine, which only delays the process) of
 the depth + face-id + barycentric + hand-label buffers from the z-buffer rasteriser (``backend="raster"``, the
 default), the Embree ray caster (the previous default), the older numpy rasteriser and trimesh's pure-python
 intersector, with the ratios against the rasteriser measured in the same run; then the torch interpolation /
@@ -56,19 +57,24 @@ def per_frame_ms(fn, frames: int) -> float:
     return frame_times_ms(fn, frames)[0]
 
 
-def frame_times_ms(fn, frames: int) -> tuple[float, float]:
-    """Mean and min ms per call of ``fn(i)`` over ``frames`` calls after one warm-up call."""
+def frame_times_ms(fn, frames: int) -> tuple[float, float, float]:
+    """Mean wall, min wall and mean CPU ms per call of ``fn(i)`` over ``frames`` calls after a warm-up call.
+
+    CPU time (``time.process_time``, all threads of this process) is what a frame costs when the process
+    is descheduled by other load; wall time includes the waiting.
+    """
     fn(0)  # warm-up (imports, caches)
-    times = []
+    wall, cpu = [], []
     for i in range(frames):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         fn(i + 1)
-        times.append(time.perf_counter() - t0)
-    return float(np.mean(times)) * 1e3, float(np.min(times)) * 1e3
+        wall.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
+    return float(np.mean(wall)) * 1e3, float(np.min(wall)) * 1e3, float(np.mean(cpu)) * 1e3
 
 
 def compare_buffers(meshes, K: np.ndarray, s: int, frames: int, baseline_frames: int) -> None:
-    """Rasteriser vs each ray caster on one frame: time per frame (mean / min) and agreement."""
+    """Rasteriser vs each ray caster on one frame: ms per frame (wall mean / min, CPU mean) and agreement."""
     print(f"\n--- image {s} x {s} ---")
 
     def moved(i: int) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -82,7 +88,7 @@ def compare_buffers(meshes, K: np.ndarray, s: int, frames: int, baseline_frames:
     counts = {b: n for b, n in counts.items() if b == "raster" or b in available_backends()}
     # interleave the backends in rounds so that changing load on the machine hits all of them alike (a
     # backend with fewer frames than rounds runs in the first round only)
-    times: dict[str, list[tuple[float, float]]] = {b: [] for b in counts}
+    times: dict[str, list[tuple[float, float, float]]] = {b: [] for b in counts}
     rounds = 3
     for i in range(rounds):
         for b, n in counts.items():
@@ -90,8 +96,11 @@ def compare_buffers(meshes, K: np.ndarray, s: int, frames: int, baseline_frames:
                 times[b].append(frame_times_ms(frame(b), n // rounds if n >= rounds else n))
     ref = render_buffers(meshes, K, s, s)
     print(f"visible pixels: {int(ref.mask.sum())} ({int((ref.mesh_id == 0).sum())} / {int((ref.mesh_id == 1).sum())})")
-    mean = {b: float(np.mean([t[0] for t in ts])) for b, ts in times.items()}
-    best = {b: float(np.min([t[1] for t in ts])) for b, ts in times.items()}
+    print(f"{'render_buffers backend':26s} {'wall mean':>10s} {'wall min':>9s} {'CPU mean':>9s}  (ms/frame)")
+    stats = {b: np.array(ts) for b, ts in times.items()}
+    mean = {b: float(t[:, 0].mean()) for b, t in stats.items()}
+    best = {b: float(t[:, 1].min()) for b, t in stats.items()}
+    cpu = {b: float(t[:, 2].mean()) for b, t in stats.items()}
     label = {"raster": "raster (default)", "embree": "embree (old default)", "numpy": "numpy rasteriser (old)"}
     for b in times:
         other = render_buffers(meshes, K, s, s, backend=b)
@@ -100,12 +109,12 @@ def compare_buffers(meshes, K: np.ndarray, s: int, frames: int, baseline_frames:
         ratio = (
             ""
             if b == "raster"
-            else f"  raster {mean[b] / mean['raster']:5.1f}x faster (min: {best[b] / best['raster']:.1f}x)"
+            else f"  raster faster: {mean[b] / mean['raster']:.1f}x wall, {best[b] / best['raster']:.1f}x min, "
+            f"{cpu[b] / cpu['raster']:.1f}x CPU"
         )
         print(
-            f"render_buffers {label.get(b, b + ' pure-python'):24s} {mean[b]:8.2f} ms/frame (min {best[b]:7.2f})"
-            f"{ratio}; face ids agree on {100 * agree:.2f} % of covered pixels, masks differ on "
-            f"{int((ref.mask != other.mask).sum())}"
+            f"{label.get(b, b + ' pure-python'):26s} {mean[b]:10.2f} {best[b]:9.2f} {cpu[b]:9.2f}{ratio}; "
+            f"same face id on {100 * agree:.2f} % of covered px, mask differs on {int((ref.mask != other.mask).sum())}"
         )
 
 
