@@ -256,7 +256,7 @@ def _chunk_hits(
     chunk_counts = counts[start:stop]
     face = np.repeat(np.arange(start, stop), chunk_counts)
     first = np.cumsum(chunk_counts) - chunk_counts
-    local = np.arange(len(face)) - np.take(first, face - start)  # the pair's index inside its face's box
+    local = np.arange(len(face)) - np.take(first, face - start if start else face)  # index inside the box
     cols = np.take(ncol, face)
     dr = local // cols
     row = np.take(r0, face) + dr
@@ -278,6 +278,7 @@ def _chunk_hits(
     hit &= t > (np.nextafter(near, -np.inf) if near else 0.0)  # t > 0 and t >= near
     if far is not None:
         hit &= t <= far
-    hit &= np.abs(det) > np.take(parallel, face) * np.take(ray_norm, pix)
     keep = np.flatnonzero(hit)
-    return np.take(pix, keep), np.take(face, keep), np.take(val, keep, axis=1)
+    pix, face, val = np.take(pix, keep), np.take(face, keep), np.take(val, keep, axis=1)
+    ok = np.flatnonzero(np.abs(val[0]) > np.take(parallel, face) * np.take(ray_norm, pix))  # not parallel
+    return np.take(pix, ok), np.take(face, ok), np.take(val, ok, axis=1)
