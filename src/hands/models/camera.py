@@ -16,11 +16,12 @@ import torch.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-__all__ = ["intrinsics", "project", "unproject", "depth_to_points"]
+__all__ = ["PinholeCamera", "intrinsics", "project", "unproject", "depth_to_points"]
 
 Array = Any  # numpy.ndarray or torch.Tensor
 
@@ -168,3 +169,51 @@ def depth_to_points(depth: Array, K: Array, return_pixels: bool = False) -> Arra
         uv = rc[:, ::-1].astype(depth.dtype if np.issubdtype(depth.dtype, np.floating) else np.float64)
         pts = unproject(uv, depth[valid].astype(uv.dtype), K)
     return (pts, rc) if return_pixels else pts
+
+
+@dataclass(frozen=True)
+class PinholeCamera:
+    """A fixed pinhole camera: intrinsics (pixels) and image size, no distortion, at the camera-frame origin.
+
+    Attributes:
+        fx, fy: focal lengths in pixels.
+        cx, cy: principal point in pixels (pixel centres at integer coordinates, so the centre of a
+            ``W x H`` image is ``((W - 1) / 2, (H - 1) / 2)``).
+        width, height: image size in pixels.
+
+    Example:
+        >>> cam = PinholeCamera(200.0, 200.0, 63.5, 63.5, 128, 128)
+        >>> cam.project(np.array([0.0, 0.0, 0.5]))
+        array([63.5, 63.5])
+        >>> cam.resized(64, 64).cx
+        31.5
+    """
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    width: int
+    height: int
+
+    def __post_init__(self) -> None:
+        if not (self.fx > 0 and self.fy > 0):
+            raise ValueError(f"PinholeCamera: focal lengths must be > 0, got fx={self.fx}, fy={self.fy}")
+        if not (int(self.width) == self.width >= 1 and int(self.height) == self.height >= 1):
+            raise ValueError(f"PinholeCamera: width/height must be positive integers, got {self.width}x{self.height}")
+
+    @property
+    def K(self) -> np.ndarray:  # noqa: N802 (the usual name of the intrinsic matrix)
+        """``(3, 3)`` float64 intrinsic matrix."""
+        return intrinsics(self.fx, self.fy, self.cx, self.cy)
+
+    def project(self, points: Array) -> Array:
+        """``(..., 3)`` camera-frame points (metres, ``z > 0``) -> ``(..., 2)`` pixels ``(u, v)``."""
+        return project(points, self.K)
+
+    def resized(self, width: int, height: int) -> PinholeCamera:
+        """The same camera (same field of view) for another image size: ``u' = (u + 0.5) s - 0.5``."""
+        sx, sy = width / self.width, height / self.height
+        return PinholeCamera(
+            self.fx * sx, self.fy * sy, (self.cx + 0.5) * sx - 0.5, (self.cy + 0.5) * sy - 0.5, width, height
+        )
