@@ -16,8 +16,8 @@ A sequence is a pure function of ``(GENERATOR_VERSION, MotionConfig, seed)``:
 2. **Smoothing.** Each track is low-passed by four identical one-pole filters in cascade (two critically damped
    second-order stages, time constant ``tau_frames`` each), started at rest at the first target. The impulse
    response ``t^3 exp(-t / tau)`` is positive, so every output is a weighted mean of past targets: angles stay in
-   the sampled (anatomical) ranges, and velocity and acceleration are bounded by the largest target step
-   (velocity <= 0.224 x step / tau per frame).
+   the sampled (anatomical) ranges, and velocity and acceleration are bounded by the range of the targets
+   (velocity <= range x the impulse response's peak, about 0.22 / tau, per frame).
 3. **Repair.** The frames where the hands' spheres overlap are pushed apart: the left hand moves by ``+o/2`` and
    the right one by ``-o/2`` along the depth-weighted mean direction ``n`` of the overlapping sphere pairs
    (right -> left), by the overlap depth plus ``margin_m``. The per-frame pushes are spread over neighbouring
@@ -75,7 +75,6 @@ REGIMES = ("tzionas", "rgb2hands")
 _DEG = math.pi / 180.0
 _CENTRE_KP = 9  # middle-finger MCP: the hand centre that placements refer to
 _FILTER_STAGES = 4
-_DEBUG = False
 
 
 def default_camera() -> PinholeCamera:
@@ -417,7 +416,9 @@ def _in_view(camera: PinholeCamera, vertices: np.ndarray, margin: float) -> bool
     return bool(np.all(uv >= lo) and np.all(uv <= hi))
 
 
-def generate_motion(seed: int, config: MotionConfig | None = None, camera: PinholeCamera | None = None) -> TwoHandMotion:
+def generate_motion(
+    seed: int, config: MotionConfig | None = None, camera: PinholeCamera | None = None
+) -> TwoHandMotion:
     """Generate one two-hand motion sequence (deterministic in ``(config, camera, seed)``).
 
     Args:
@@ -453,8 +454,6 @@ def generate_motion(seed: int, config: MotionConfig | None = None, camera: Pinho
             push = np.where(bad[:, None], (cfg.push_gain * pen + cfg.margin_m)[:, None] * direction, 0.0)
             offset = offset + _normalised_spread(push, cfg.repair_sigma_frames)
         vertices = out.vertices.numpy()
-        if _DEBUG:
-            print(f"attempt {attempt}: passes {n_pass}, bad {int(bad.sum())}, view {_in_view(camera, vertices, cfg.view_margin_px)}")
         if bad.any():
             why = f"{int(bad.sum())} frame(s) still interpenetrate after {cfg.max_repair_passes} repair passes"
             continue

@@ -6,13 +6,15 @@ dimension 1 of every array. All positions are in metres in the camera frame (Ope
 :mod:`hands.models.camera`); angles are axis-angle in radians, each hand's in its own model's axes.
 
 Collision spheres (:class:`BoneSpheres`): spheres along every one of the 20 keypoint bones (wrist to each finger
-base, then finger base to tip, :data:`hands.models.keypoints.BONES`) plus three "web" spheres between the
-neighbouring metacarpals, each radius 0.95 x the distance from its centre to the rest-pose surface of the shaped
-template. They are built from the mesh and keypoints of any MANO-format model (a user's MANO file has no spheres),
-so they are denser than the 42 built-in spheres (``HandModel.sphere_centers``) and leave smaller gaps. Two hands
-interpenetrate when a sphere of one overlaps a sphere of the other (:func:`sphere_penetration` > 0). As every
-sphere lies inside its hand, an overlap is always a real interpenetration; a shallow one (less than the gaps
-between neighbouring spheres, about 1-3 mm here) can go unseen.
+base, then finger base to tip, :data:`hands.models.keypoints.BONES`) plus palm spheres between the neighbouring
+metacarpals, over the thenar and hypothenar eminences and across the wrist; each radius is 0.95 x the distance
+from its centre to the rest-pose surface of the shaped template. They are built from the mesh and keypoints of
+any MANO-format model (a user's MANO file has no spheres), so they are denser than the 42 built-in spheres
+(``HandModel.sphere_centers``) and leave smaller gaps. Two hands interpenetrate when a sphere of one overlaps a
+sphere of the other (:func:`sphere_penetration` > 0). The spheres lie inside the rest-pose hand and move rigidly
+with their bones, so an overlap is a real interpenetration; a shallow one can go unseen: on the built-in hand's
+rest surface 95 % of the vertices lie within 6 mm of the sphere set (finger vertices within 5 mm), the worst
+(palm edge, forearm cut) 11 mm.
 
 Example:
     >>> model = TwoHandModel(dtype=torch.float64)
@@ -50,8 +52,22 @@ __all__ = [
 
 SIDES = ("left", "right")
 RADIUS_FACTOR = 0.95  # sphere radius = 0.95 x distance to the rest surface, as the built-in spheres (extras.py)
-_WEB_PAIRS = ((5, 9), (9, 13), (13, 17))  # neighbouring finger bases: index-middle, middle-ring, ring-pinky
-_WEB_T = (0.55, 0.9)  # fractions along the metacarpals (wrist -> finger base) where web spheres sit
+
+
+def _palm_extras() -> list[dict[int, float]]:
+    """Palm spheres beyond the bones, as affine combinations of rest keypoints (weights sum to 1)."""
+    out: list[dict[int, float]] = []
+    for a, b in ((5, 9), (9, 13), (13, 17)):  # between neighbouring metacarpals (wrist -> finger base)
+        for t in (0.55, 0.9):
+            out.append({0: 1.0 - t, a: 0.5 * t, b: 0.5 * t})
+    for t, s_ in ((0.3, 0.4), (0.7, 0.7)):  # thenar: between the thumb's metacarpal (1 -> 2) and the index's
+        out.append({1: 0.5 * (1 - t), 2: 0.5 * t, 0: 0.5 * (1 - s_), 5: 0.5 * s_})
+    for t in (0.5, 0.85):  # hypothenar: beyond the pinky's metacarpal, a quarter of the ring-pinky spacing out
+        out.append({0: 1.0 - t, 17: t + 0.25 * t, 13: -0.25 * t})
+    for along in (-0.06, 0.15):  # across the wrist: 6 % of the palm length towards the forearm, 15 % into the palm
+        for lateral in (-0.45, -0.22, 0.0, 0.22, 0.45):  # fractions of the index-pinky base spacing
+            out.append({0: 1.0 - along, 9: along, 5: lateral, 17: -lateral})
+    return out
 
 
 def mirror_points(points: Tensor) -> Tensor:
@@ -103,7 +119,7 @@ class BoneSpheres(nn.Module):
     Each sphere centre is a fixed convex combination of the 21 *rest* keypoints of the shaped hand
     (``weights (S, 21)``), carried rigidly by one MANO joint (``joints (S,)``): sphere ``s`` of bone
     ``(p, c)`` sits at ``(1 - t) k_p + t k_c`` for ``t = 0, 1/n, .., (n-1)/n`` and moves with keypoint ``p``'s
-    joint; the three web spheres sit between neighbouring metacarpals and move with the wrist. The radius of
+    joint; the palm spheres (between the metacarpals, thenar, hypothenar, wrist) move with the wrist. The radius of
     each sphere is ``0.95 x`` the distance from its rest centre to the rest surface of the shaped template
     (densely sampled: a barycentric grid on every face), so it depends on ``betas``.
 
@@ -132,13 +148,11 @@ class BoneSpheres(nn.Module):
                 w[p] += 1.0 - t
                 w[c] += t
                 add(w, max(KP21_FROM_MANO16[p], 0))
-        for a, b in _WEB_PAIRS:
-            for t in _WEB_T:
-                w = np.zeros(21)
-                w[0] = 1.0 - t
-                w[a] += 0.5 * t
-                w[b] += 0.5 * t
-                add(w, 0)
+        for extra in _palm_extras():
+            w = np.zeros(21)
+            for k, x in extra.items():
+                w[k] += x
+            add(w, 0)
         dt = model.v_template.dtype
         self.model = model
         self.register_buffer("weights", torch.tensor(np.stack(rows), dtype=dt))
