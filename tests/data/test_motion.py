@@ -9,6 +9,7 @@ import torch
 from hands.data.motion import (
     REGIMES,
     MotionConfig,
+    TwoHandMotion,
     box_iou,
     default_camera,
     generate_motion,
@@ -71,6 +72,18 @@ def test_same_seed_same_arrays_other_seed_other_arrays():
     d = generate_motion(3, MotionConfig(regime="tzionas", n_frames=12))
     assert not np.allclose(a.transl, d.transl)
     assert cfg.fingerprint()["generator"] and cfg.fingerprint()["regime"] == "rgb2hands"
+
+
+def test_arrays_round_trip(motions, tmp_path):
+    from hands.data.cache import read_npz, write_npz
+
+    m = motions["rgb2hands"][1]
+    write_npz(tmp_path / "m.npz", m.to_arrays(), "fp")
+    back = TwoHandMotion.from_arrays(read_npz(tmp_path / "m.npz", m.to_arrays()))
+    assert back.config == m.config and back.camera == m.camera and back.seed == m.seed
+    assert (back.attempts, back.repair_passes) == (m.attempts, m.repair_passes)
+    for name in TwoHandMotion.ARRAY_NAMES:
+        assert np.array_equal(getattr(back, name), getattr(m, name)), name
 
 
 def test_shapes_dtypes_units(motions):

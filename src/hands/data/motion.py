@@ -29,9 +29,12 @@ A sequence is a pure function of ``(GENERATOR_VERSION, MotionConfig, seed)``:
    into the image (``view_margin_px`` inside its border, ``z >= 0.1`` m); otherwise it is drawn again from the
    next attempt's seed (``max_attempts`` attempts, then :class:`hands.errors.HandsError`).
 
-Regimes (Fig. 5.6): ``"tzionas"`` — the hands mostly side by side, 17-30 cm apart, now and then close (9-16 cm),
-so that their boxes seldom overlap; ``"rgb2hands"`` — strong interaction: one hand in front of the other
-(occlusion), crossed over (the left hand on the right's side), or side by side and touching.
+Regimes (Fig. 5.6): ``"tzionas"`` — the hands mostly side by side, 17-30 cm apart, now and then close (5-12 cm
+between the hand centres, sometimes touching), so that their boxes seldom overlap; ``"rgb2hands"`` — strong
+interaction: one hand in front of the other (occlusion), crossed over (the left hand on the right's side), or side
+by side and touching. Measured on 20 sequences of 60 frames each (seed 1, :func:`left_right_iou` of the projected
+meshes): ``tzionas`` median IoU 0.00, 15 % of the frames > 0, 4 % > 0.1, none > 0.2, 5 % in contact (sphere gap
+< 5 mm); ``rgb2hands`` median 0.27, 99 % > 0, 64 % > 0.2, 23 % > 0.4, 31 % in contact, 55 % crossed.
 
 Conventions: camera frame (OpenCV, x right, y down, z forward, metres), the camera faces the person, so the
 person's right hand is normally on the image's left (``x < 0``) and the left hand on the right. Arrays are
@@ -45,6 +48,7 @@ Example:
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import asdict, dataclass, field
 from functools import lru_cache
@@ -192,6 +196,42 @@ class TwoHandMotion:
         """``T``."""
         return int(self.pose.shape[0])
 
+    ARRAY_NAMES = (
+        "betas",
+        "pose",
+        "global_orient",
+        "transl",
+        "vertices",
+        "keypoints",
+        "penetration",
+        "repaired_frames",
+    )
+
+    def to_arrays(self) -> dict[str, np.ndarray]:
+        """The sequence as ``{name: array}`` (for :func:`hands.data.cache.cached`); see :meth:`from_arrays`."""
+        cam = self.camera
+        out = {k: np.asarray(getattr(self, k)) for k in self.ARRAY_NAMES}
+        out["camera"] = np.array([cam.fx, cam.fy, cam.cx, cam.cy, cam.width, cam.height], dtype=np.float64)
+        out["config"] = np.array(json.dumps(asdict(self.config), sort_keys=True))
+        out["counters"] = np.array([self.seed, self.attempts, self.repair_passes], dtype=np.int64)
+        return out
+
+    @classmethod
+    def from_arrays(cls, arrays: dict[str, np.ndarray]) -> TwoHandMotion:
+        """Inverse of :meth:`to_arrays`."""
+        cfg = json.loads(str(arrays["config"]))
+        cfg["hold_s"] = tuple(cfg["hold_s"])
+        fx, fy, cx, cy, w, h = (float(x) for x in arrays["camera"])
+        seed, attempts, passes = (int(x) for x in arrays["counters"])
+        return cls(
+            seed=seed,
+            config=MotionConfig(**cfg),
+            camera=PinholeCamera(fx, fy, cx, cy, int(w), int(h)),
+            attempts=attempts,
+            repair_passes=passes,
+            **{k: np.asarray(arrays[k]) for k in cls.ARRAY_NAMES},
+        )
+
     def project(self, points: np.ndarray | None = None) -> np.ndarray:
         """Pixels of ``points`` (default: :attr:`vertices`): ``(..., 3)`` metres -> ``(..., 2)`` ``(u, v)``."""
         return self.camera.project(self.vertices if points is None else points)
@@ -249,7 +289,7 @@ def _placement_key(rng: np.random.Generator, regime: str) -> np.ndarray:
     mid = np.array([rng.uniform(-0.03, 0.03), rng.uniform(-0.02, 0.03), rng.uniform(0.52, 0.64)])
     u = rng.uniform
     if regime == "tzionas":
-        dx = u(0.17, 0.30) if rng.random() < 0.8 else u(0.09, 0.16)
+        dx = u(0.17, 0.30) if rng.random() < 0.7 else u(0.05, 0.12)
         off = [dx, u(-0.05, 0.05), u(-0.06, 0.06)]
     else:
         mode = rng.choice(3, p=[0.45, 0.25, 0.30])
