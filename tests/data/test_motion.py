@@ -90,6 +90,9 @@ def test_shapes_dtypes_units(motions):
     m = motions["rgb2hands"][0]
     v = TwoHandModel().right.n_vertices
     assert m.n_frames == N_FRAMES and m.betas.shape == (2, 10)
+    # one person: the two hands' shapes are close but not equal, and people differ
+    assert 0 < np.abs(m.betas[0] - m.betas[1]).max() < 0.6
+    assert np.abs(motions["rgb2hands"][1].betas - m.betas).max() > 0.5
     assert m.pose.shape == (N_FRAMES, 2, 45) and m.global_orient.shape == (N_FRAMES, 2, 3)
     assert m.transl.shape == (N_FRAMES, 2, 3) and m.penetration.shape == (N_FRAMES,)
     assert m.vertices.shape == (N_FRAMES, 2, v, 3) and m.keypoints.shape == (N_FRAMES, 2, 21, 3)
