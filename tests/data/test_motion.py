@@ -139,6 +139,12 @@ def test_no_frame_interpenetrates_by_an_independent_recomputation(motions):
             assert np.allclose(out.vertices.detach().numpy(), m.vertices, atol=1e-12)
 
 
+def test_fingers_seldom_pass_through_each_other(motions):
+    v = np.concatenate([m.self_penetration.ravel() for ms in motions.values() for m in ms])
+    assert v.shape == (2 * N_SEQ * N_FRAMES * 2,)
+    assert np.mean(v > 0) < 0.1 and v.max() < 0.015, (np.mean(v > 0), v.max())
+
+
 def test_repair_is_what_makes_rgb2hands_interpenetration_free(motions):
     # strong interaction needs repair: some frames were pushed apart and end in contact (sphere gap < 5 mm)
     ms = motions["rgb2hands"]

@@ -15,6 +15,7 @@ from hands.models.two_hands import (
     mirror_points,
     mirror_to_left,
     pairwise_penetration,
+    self_penetration,
     sphere_penetration,
 )
 
@@ -133,6 +134,24 @@ def test_check_flags_a_constructed_interpenetrating_pair(model):
     assert depths[0] < -0.1  # 30 cm apart
     assert depths[2] > 0.01  # both wrists at the same point: the hands are inside each other
     assert depths[0] < depths[1] < depths[2]
+
+
+def test_self_penetration_flags_crossed_fingers(model):
+    rest = model.right()
+    c, r = model.spheres[1](rest, torch.zeros(1, 10, dtype=F64))
+    assert float(self_penetration(model.spheres[1], c, r)) < 0  # the flat hand: fingers apart
+    # the index finger swung 35 deg sideways at its MCP (about the back-of-hand axis y), into the middle finger
+    pose = torch.zeros(1, 45, dtype=F64)
+    pose[0, 1] = -0.6
+    crossed = model.right(pose=pose)
+    c2, r2 = model.spheres[1](crossed, torch.zeros(1, 10, dtype=F64))
+    pose[0, 1] = 0.6
+    apart = model.right(pose=pose)
+    c3, r3 = model.spheres[1](apart, torch.zeros(1, 10, dtype=F64))
+    d_crossed = float(self_penetration(model.spheres[1], c2, r2))
+    d_apart = float(self_penetration(model.spheres[1], c3, r3))
+    assert max(d_crossed, d_apart) > 0.005 and min(d_crossed, d_apart) < 0  # one way into the middle finger
+    assert model.self_penetration(model()).shape == (1, 2)
 
 
 def test_pinhole_camera():

@@ -9,7 +9,8 @@ A sequence is a pure function of ``(GENERATOR_VERSION, MotionConfig, seed)``:
 
 1. **Keyframes.** Independent tracks, each a piecewise-constant sequence of random targets held for
    ``hold_s`` seconds: the articulation of each hand (plausible poses from the built-in pose sampler,
-   :func:`hands.models.builtin.pose.sample_poses`; the left hand gets the mirrored pose), the orientation of each
+   :func:`hands.models.builtin.pose.sample_poses`, whose fingers do not interpenetrate; the left hand gets the
+   mirrored pose), the orientation of each
    hand (yaw/pitch/roll about the camera axes relative to "palm to the camera, fingers up", sometimes turned to
    show the back), and the placement of the pair (the midpoint of the two hand centres and the left-minus-right
    offset, sampled per regime, see below). A hand's *centre* is its middle-finger MCP.
@@ -32,9 +33,14 @@ A sequence is a pure function of ``(GENERATOR_VERSION, MotionConfig, seed)``:
 Regimes (Fig. 5.6): ``"tzionas"`` — the hands mostly side by side, 17-30 cm apart, now and then close (5-12 cm
 between the hand centres, sometimes touching), so that their boxes seldom overlap; ``"rgb2hands"`` — strong
 interaction: one hand in front of the other (occlusion), crossed over (the left hand on the right's side), or side
-by side and touching. Measured on 20 sequences of 60 frames each (seed 1, :func:`left_right_iou` of the projected
-meshes): ``tzionas`` median IoU 0.00, 15 % of the frames > 0, 4 % > 0.1, none > 0.2, 5 % in contact (sphere gap
-< 5 mm); ``rgb2hands`` median 0.27, 99 % > 0, 64 % > 0.2, 23 % > 0.4, 31 % in contact, 55 % crossed.
+by side and touching. Measured on 10 sequences of 60 frames each (``generate_motions(10, seed=1)``,
+:func:`left_right_iou` of the projected meshes): ``tzionas`` median IoU 0.00, 27 % of the frames > 0, 10 % > 0.1,
+1 % > 0.2; ``rgb2hands`` median 0.31, 99 % > 0, 71 % > 0.2, 27 % > 0.4.
+
+Self-interpenetration (fingers of one hand through each other) is avoided, not enforced: keyframe poses are
+drawn only among sampler poses whose fingers keep 1 mm apart by the sphere check; frames between keyframes are
+measured (:attr:`TwoHandMotion.self_penetration`): 1-2 % of the hand-frames overlap, by at most ~1 cm, on the
+sequences above (without the keyframe check: 18-38 %).
 
 Conventions: camera frame (OpenCV, x right, y down, z forward, metres), the camera faces the person, so the
 person's right hand is normally on the image's left (``x < 0``) and the left hand on the right. Arrays are
@@ -172,6 +178,8 @@ class TwoHandMotion:
         vertices: ``(T, 2, V, 3)`` posed vertices, metres, camera frame.
         keypoints: ``(T, 2, 21, 3)`` keypoints, metres, camera frame.
         penetration: ``(T,)`` metres, deepest left/right collision-sphere overlap (<= 0: none; minus the gap).
+        self_penetration: ``(T, 2)`` metres, deepest finger-finger sphere overlap within each hand (measured,
+            not enforced: the keyframe poses are free of it, frames between two keyframes seldom overlap).
         attempts: sequences drawn before this one was accepted (>= 1).
         repair_passes: repair passes this one needed (0 = none).
         repaired_frames: ``(T,)`` bool, the frames that were pushed apart.
@@ -187,6 +195,7 @@ class TwoHandMotion:
     vertices: np.ndarray
     keypoints: np.ndarray
     penetration: np.ndarray
+    self_penetration: np.ndarray
     attempts: int = 1
     repair_passes: int = 0
     repaired_frames: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
@@ -340,11 +349,31 @@ def _two_hand_model(source: str) -> Any:
     return TwoHandModel(source, dtype=torch.float64)
 
 
-def _draw(cfg: MotionConfig, rng: np.random.Generator, n_betas: int) -> dict[str, np.ndarray]:
-    """Smoothed tracks of one attempt (before repair)."""
-    from hands.models.builtin.pose import sample_poses
+def _free_poses(model: Any, betas: np.ndarray, n: int, seed: int) -> np.ndarray:
+    """``n`` plausible articulations ``(n, 45)`` (right-hand axes) whose fingers keep 1 mm apart (sphere check).
 
-    t = cfg.n_frames
+    Candidates come from the built-in pose sampler, four per pose needed (about 70 % pass); the first ``n`` that
+    pass are kept, topped up by the least-overlapping others if too few pass.
+    """
+    import torch
+
+    from hands.models.builtin.pose import sample_poses
+    from hands.models.two_hands import self_penetration
+
+    cand = sample_poses(4 * n, seed=seed)
+    b = torch.as_tensor(betas)[None]
+    with torch.no_grad():
+        out = model.right(betas=b.expand(len(cand), -1), pose=torch.as_tensor(cand))
+        c, r = model.spheres[1](out, b)
+        pen = self_penetration(model.spheres[1], c, r).numpy()
+    ok = np.flatnonzero(pen <= -0.001)
+    rest = np.setdiff1d(np.argsort(pen, kind="stable"), ok, assume_unique=True)
+    return cand[np.sort(np.r_[ok[:n], rest[: max(0, n - len(ok))]])]
+
+
+def _draw(cfg: MotionConfig, rng: np.random.Generator, model: Any) -> dict[str, np.ndarray]:
+    """Smoothed tracks of one attempt (before repair)."""
+    t, n_betas = cfg.n_frames, model.n_betas
     person = np.clip(cfg.shape_std * rng.standard_normal(n_betas), -cfg.shape_clip, cfg.shape_clip)
     betas = np.stack([person + cfg.side_shape_std * rng.standard_normal(n_betas) for _ in range(2)])
     betas = np.clip(betas, -cfg.shape_clip, cfg.shape_clip)
@@ -352,7 +381,7 @@ def _draw(cfg: MotionConfig, rng: np.random.Generator, n_betas: int) -> dict[str
     pose, angles = np.empty((t, 2, 45)), np.empty((t, 2, 3))
     for h in range(2):  # 0 = left, 1 = right
         idx = _holds(rng, cfg)
-        keys = sample_poses(int(idx[-1]) + 1, seed=int(rng.integers(2**31)))
+        keys = _free_poses(model, betas[h], int(idx[-1]) + 1, int(rng.integers(2**31)))
         pose[:, h] = smooth_track(keys[idx] * (aa_mirror if h == 0 else 1.0), cfg.tau_frames)
         idx = _holds(rng, cfg)
         keys = np.stack([_orientation_key(rng, cfg.p_back) for _ in range(int(idx[-1]) + 1)])
@@ -480,7 +509,7 @@ def generate_motion(
     why = ""
     for attempt in range(cfg.max_attempts):
         rng = np.random.default_rng([int(seed), REGIMES.index(cfg.regime), attempt])
-        tracks = _draw(cfg, rng, model.n_betas)
+        tracks = _draw(cfg, rng, model)
         offset = np.zeros((cfg.n_frames, 3))
         repaired = np.zeros(cfg.n_frames, dtype=bool)
         for n_pass in range(cfg.max_repair_passes + 1):
@@ -511,6 +540,7 @@ def generate_motion(
             vertices=vertices,
             keypoints=out.keypoints.numpy(),
             penetration=pen,
+            self_penetration=model.self_penetration(out).numpy(),
             attempts=attempt + 1,
             repair_passes=n_pass,
             repaired_frames=repaired,

@@ -47,6 +47,7 @@ __all__ = [
     "mirror_points",
     "mirror_to_left",
     "pairwise_penetration",
+    "self_penetration",
     "sphere_penetration",
 ]
 
@@ -155,6 +156,13 @@ class BoneSpheres(nn.Module):
             add(w, 0)
         dt = model.v_template.dtype
         self.model = model
+        # finger of each sphere (0 thumb .. 4 pinky) if it lies on that finger's bones beyond the wrist, else -1
+        finger = []
+        for w in rows:
+            kps = set(np.flatnonzero(np.abs(w) > 1e-12).tolist())
+            fingers = {(k - 1) // 4 for k in kps}
+            finger.append(fingers.pop() if 0 not in kps and len(fingers) == 1 else -1)
+        self.register_buffer("finger", torch.tensor(finger, dtype=torch.long))
         self.register_buffer("weights", torch.tensor(np.stack(rows), dtype=dt))
         self.register_buffer("joints", torch.tensor(joints, dtype=torch.long))
         n = surface_order
@@ -206,6 +214,23 @@ class BoneSpheres(nn.Module):
         r = self.radii(betas).expand(b, -1)
         a = output.transforms[:, self.joints]  # (B, S, 4, 4)
         return torch.einsum("bsij,bsj->bsi", a[..., :3, :3], c) + a[..., :3, 3], r
+
+
+def self_penetration(spheres: BoneSpheres, centres: Tensor, radii: Tensor) -> Tensor:
+    """Deepest overlap between spheres of *different fingers* of one hand (fingers passing through each other).
+
+    Args:
+        spheres: the hand's :class:`BoneSpheres` (gives each sphere's finger; palm spheres are left out).
+        centres: ``(B, S, 3)`` posed centres, metres.
+        radii: ``(B, S)``.
+
+    Returns:
+        ``(B,)`` metres, > 0 where two fingers interpenetrate.
+    """
+    f = spheres.finger
+    mask = (f[:, None] >= 0) & (f[None, :] >= 0) & (f[:, None] != f[None, :])
+    pen = pairwise_penetration(centres, radii, centres, radii)
+    return torch.where(mask, pen, torch.full_like(pen, -1.0)).flatten(1).amax(dim=1)
 
 
 def pairwise_penetration(centres_a: Tensor, radii_a: Tensor, centres_b: Tensor, radii_b: Tensor) -> Tensor:
@@ -330,6 +355,11 @@ class TwoHandModel(nn.Module):
         """
         cr = [sph(o, output.betas[:, h]) for h, (sph, o) in enumerate(zip(self.spheres, output.hands, strict=True))]
         return torch.stack([c for c, _ in cr], dim=1), torch.stack([r for _, r in cr], dim=1)
+
+    def self_penetration(self, output: TwoHandOutput) -> Tensor:
+        """``(B, 2)`` metres: deepest finger-finger sphere overlap within each hand (> 0 = self-interpenetration)."""
+        c, r = self.collision_spheres(output)
+        return torch.stack([self_penetration(self.spheres[h], c[:, h], r[:, h]) for h in range(2)], dim=1)
 
     def penetration(self, output: TwoHandOutput) -> Tensor:
         """``(B,)`` metres: deepest left/right sphere overlap (> 0 = the hands interpenetrate)."""
