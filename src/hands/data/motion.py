@@ -213,6 +213,7 @@ class TwoHandMotion:
         "vertices",
         "keypoints",
         "penetration",
+        "self_penetration",
         "repaired_frames",
     )
 
