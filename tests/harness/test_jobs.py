@@ -56,6 +56,12 @@ def test_two_jobs_split_the_rows_and_train_each_once(toy_project):
     log = (toy_project / ".hands" / "logs" / "worker-1.log").read_text()
     lines = [x for x in (proc.stderr + log).splitlines() if ": computed in " in x]
     assert len(lines) == 6 and all(x.startswith("table T.1 · ") for x in lines), proc.stderr + log
+    # the table's wall time covers the training of its rows (6 x 1.5 s of sleep over 2 processes), not only the
+    # final pass that builds it from the finished runs
+    import json
+
+    provenance = json.loads((toy_project / "tables" / "tiny" / "table-T.1.json").read_text())["provenance"]
+    assert provenance["wall_time_s"] >= 4.5, provenance
 
     # --force under --jobs: every row is recomputed exactly once more, by one of the processes
     proc = _reproduce(toy_project, "--jobs", "2", "--force")

@@ -172,6 +172,7 @@ class Session:
     computed: dict[str, RunRecord] = field(default_factory=dict)
     signum: int | None = None
     started: float = field(default_factory=time.time)
+    jobs: int = 1
 
 
 class _Wait:
@@ -481,7 +482,7 @@ def reproduce(project: Project, opts: Options, console=None) -> int:
                 try:
                     if opts.worker:
                         return _work(session, plans, console)
-                    jobs = _jobs(opts, plans)
+                    jobs = session.jobs = _jobs(opts, plans)
                     if jobs == 1:
                         return _reproduce_plans(session, plans, console)
                     with _workers(session, jobs, console):
@@ -644,7 +645,8 @@ def _reproduce_table(
     """
     spec = plan.spec
     exp = experiment_name(spec)
-    started = time.time()
+    # under --jobs every table's rows train together before any table is built: its wall time is the invocation's
+    started = s.started if s.jobs > 1 else time.time()
     parent = s.tracker.create_run(
         exp,
         f"table {spec.table} · {s.opts.profile}",
