@@ -1,4 +1,5 @@
-"""Atomic file writes: write beside the target, then rename into place (cheap to import: standard library only).
+"""Atomic file writes (write beside the target, then rename into place) and an advisory file lock between
+processes (cheap to import: standard library only).
 
 A reader, or a second process writing the same file, sees the old file or the new one, never a half-written one;
 a failed write leaves the old file and no temporary file behind.
@@ -13,7 +14,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import IO
 
-__all__ = ["atomic_write"]
+__all__ = ["atomic_write", "file_lock"]
 
 
 @contextlib.contextmanager
@@ -42,3 +43,25 @@ def atomic_write(path: str | Path, mode: str = "w", fsync: bool = False) -> Iter
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+@contextlib.contextmanager
+def file_lock(path: str | Path) -> Iterator[None]:
+    """Hold an exclusive ``flock`` on ``path`` (created if missing) for the ``with`` block.
+
+    Processes on one machine that take the lock of the same file run their blocks one at a time. Where the lock
+    file cannot be opened (a read-only folder) or ``fcntl`` does not exist, the block runs without the lock.
+    """
+    try:
+        import fcntl
+
+        fh = open(path, "a")
+    except (ImportError, OSError):
+        yield
+        return
+    with fh:
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)

@@ -22,14 +22,14 @@ import json
 import os
 import threading
 from collections import OrderedDict
-from collections.abc import Callable, Iterable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 from typing import Any, TypeVar
 
 import numpy as np
 
 from hands.errors import DataError
-from hands.fileio import atomic_write
+from hands.fileio import atomic_write, file_lock
 
 __all__ = ["MEMORY", "MemoryCache", "cached", "fingerprint", "read_npz", "write_npz"]
 
@@ -161,26 +161,6 @@ def _memory_limit() -> int:
 MEMORY = MemoryCache(_memory_limit())
 
 
-@contextlib.contextmanager
-def _building(path: Path) -> Iterator[None]:
-    """Hold ``<path>.lock`` (``flock``, exclusive) while a dataset file is read or built, so that two processes
-    needing the same missing dataset build it once. Without a writable folder or ``fcntl``: no lock."""
-    try:
-        import fcntl
-
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fh = open(path.with_name(path.name + ".lock"), "a")
-    except (ImportError, OSError):
-        yield
-        return
-    with fh:
-        fcntl.flock(fh, fcntl.LOCK_EX)
-        try:
-            yield
-        finally:
-            fcntl.flock(fh, fcntl.LOCK_UN)
-
-
 def cached(
     cache_dir: str | Path | None,
     fp: str,
@@ -212,7 +192,10 @@ def cached(
     value = None
     if cache_dir is not None:
         path = Path(cache_dir) / f"{fp}.npz"
-        with _building(path):  # processes sharing the cache (``--jobs``) build a dataset once; the others wait
+        with contextlib.suppress(OSError):
+            path.parent.mkdir(parents=True, exist_ok=True)
+        # processes sharing the cache (``--jobs``) build a dataset once; the others wait, then read it
+        with file_lock(path.with_name(path.name + ".lock")):
             if path.is_file():
                 try:
                     value = load(read_npz(path, required, fp), fp)

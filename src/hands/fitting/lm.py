@@ -174,12 +174,18 @@ def _jacobian_forward(
     tangents = torch.zeros(n_t, b, p, dtype=x.dtype, device=x.device)
     tangents[which, :, cols] = 1.0
     prim, out = vmap(lambda v: jvp(fn, (x,), (v,)), chunk_size=chunk)(tangents)  # (T, B, R) each
-    cols_jac = out.permute(1, 2, 0)[:, :, which]  # (B, R, K)
-    if sparsity is not None:
-        cols_jac = cols_jac * sparsity[:, cols].to(x.dtype)
-    jac = torch.zeros(b, out.shape[2], p, dtype=x.dtype, device=x.device)
-    jac[:, :, cols] = cols_jac
+    jac = _full_jacobian(out.permute(1, 2, 0)[:, :, which], cols, p, sparsity)  # from (B, R, K)
     return (jac, prim[0]) if with_residual else jac
+
+
+def _full_jacobian(cols_jac: Tensor, cols: Tensor, p: int, sparsity: Tensor | None) -> Tensor:
+    """The ``(B, R, P)`` Jacobian from its free columns ``cols_jac (B, R, K)`` (zero in the fixed ones); with a
+    ``sparsity (R, P)`` pattern, entries outside it are zeroed (colouring mixes columns that share no residual)."""
+    if sparsity is not None:
+        cols_jac = cols_jac * sparsity[:, cols].to(cols_jac.dtype)
+    jac = cols_jac.new_zeros(cols_jac.shape[0], cols_jac.shape[1], p)
+    jac[:, :, cols] = cols_jac
+    return jac
 
 
 def _jacobian_central(
@@ -210,10 +216,7 @@ def _jacobian_central(
     out = vmap(fn, chunk_size=chunk)(torch.cat(points))  # (2T [+ 1], B, R)
     o = int(with_residual)
     cols_jac = (out[o : o + n_t] - out[o + n_t :]).permute(1, 2, 0)[:, :, which] / (2.0 * h[:, None, :])
-    if sparsity is not None:
-        cols_jac = cols_jac * sparsity[:, cols].to(x.dtype)
-    jac = torch.zeros(b, out.shape[2], p, dtype=x.dtype, device=x.device)
-    jac[:, :, cols] = cols_jac
+    jac = _full_jacobian(cols_jac, cols, p, sparsity)
     return (jac, out[0]) if with_residual else jac
 
 

@@ -573,10 +573,6 @@ def _workers(s: Session, jobs: int, console) -> Iterator[None]:
 def _work(s: Session, plans: list[TablePlan], console=None) -> int:
     """Train every selected row that no process has finished or claimed (the workers' loop, and the parent's first
     pass under ``--jobs``); its runs have no table parent. Returns 1 if a row failed, else 0."""
-    if s.opts.worker:
-        import torch
-
-        torch.set_num_threads(int(os.environ.get("OMP_NUM_THREADS", "0") or 0) or torch.get_num_threads())
     failed = 0
     for plan in plans:
         for item in plan.items:
@@ -753,9 +749,8 @@ def _run_item(s: Session, item: Item, parent: str) -> RunRecord | _Wait | None:
     exp = experiment_name(item.spec)
     source: RunRecord | None = s.computed.get(item.config_hash)
     if source is None:
-        found = s.tracker.find_reusable(exp, item.config_hash) if not s.opts.force or not item.selected else None
-        if found is None and s.opts.force and item.selected:
-            found = _found(s, item)  # computed by a worker of this invocation
+        # an unselected row reuses any finished run; a selected one under --force only a run of this invocation
+        found = _found(s, item) if item.selected else s.tracker.find_reusable(exp, item.config_hash)
         if found is not None:
             source = _record_from_run(found, s.tracker, item.seed, s.scratch)
     if source is not None and source.status == "finished":

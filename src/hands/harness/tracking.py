@@ -42,6 +42,7 @@ from pathlib import Path
 from typing import Any
 
 from hands.errors import HandsError
+from hands.fileio import file_lock
 from hands.harness.project import owner_alive
 
 _PARAM_LIMIT = 6000
@@ -141,19 +142,8 @@ class Tracker:
         if self.db is None:
             yield
             return
-        import fcntl
-
-        try:
-            fh = open(self.db.with_name(self.db.name + ".lock"), "a")
-        except OSError:
+        with file_lock(self.db.with_name(self.db.name + ".lock")):
             yield
-            return
-        with fh:
-            fcntl.flock(fh, fcntl.LOCK_EX)
-            try:
-                yield
-            finally:
-                fcntl.flock(fh, fcntl.LOCK_UN)
 
     def experiment_id(self, name: str) -> str:
         """The id of experiment ``name``, created (with its artifacts under ``artifact_root``) if missing."""
