@@ -51,6 +51,7 @@ __all__ = [
     "TIP_KP21",
     "UNLAB_15",
     "bone_lengths",
+    "palm_length",
     "derive_fingertip_ids",
     "from_interhand",
     "from_mano16_with_tips",
@@ -249,3 +250,25 @@ def derive_fingertip_ids(
         radial = np.linalg.norm(rel[near] - proj[near, None] * bone, axis=1)
         ids.append(int(cand[near[int(np.argmin(radial))]]))
     return np.asarray(ids, dtype=np.int64)
+
+
+PALM_KP21 = (0, 9)  # wrist -> middle-finger MCP: the palm length of thesis Eq. 5.12
+
+
+def palm_length(keypoints: Any) -> Any:
+    """Palm length: distance from the wrist to the middle-finger MCP (thesis 5.3.4, Eq. 5.12).
+
+    Args:
+        keypoints: ``(..., 21, 3)`` in the project's order (numpy or torch), any length unit.
+
+    Returns:
+        ``(...)`` lengths in the same unit.
+
+    Example:
+        >>> kp = np.zeros((21, 3)); kp[9] = [0.0, 0.09, 0.0]
+        >>> float(palm_length(kp))
+        0.09
+    """
+    _check(keypoints, 21, "keypoints")
+    d = keypoints[..., PALM_KP21[1], :] - keypoints[..., PALM_KP21[0], :]
+    return (d**2).sum(-1) ** 0.5
