@@ -79,6 +79,10 @@ CASES = [
     (lambda d: d["claims"].append({"kind": "eval", "expr": "1"}), "claims[5].kind: unknown claim kind 'eval'"),
     (lambda d: d["claims"].append({"kind": "less", "a": "Full", "column": "MSE"}), "claims[5].b: missing required key"),
     (
+        lambda d: d["claims"].append({"kind": "less", "a": "Full", "b": "Small", "column": "MSE", "factor": 0}),
+        "claims[5].factor: must be > 0",
+    ),
+    (
         lambda d: d["claims"].append({"kind": "best", "row": "Published baseline", "column": "MSE"}),
         "claims[5].row: row 'Published baseline' is published_only",
     ),

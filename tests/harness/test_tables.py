@@ -87,6 +87,42 @@ def test_claims_fail_when_numbers_contradict():
     assert result.score == "3/5"
 
 
+def test_less_and_greater_with_a_factor():
+    """``factor`` compares a with factor x b ("50x slower"): the verdict flips where a / b crosses the factor."""
+    from hands.harness.claims import check, noise, statement
+    from hands.harness.spec import Claim
+
+    result = make_result(GOOD)
+    spec = result.spec
+    a, b = result.row_result("Full").mean(spec.column("MSE")), result.row_result("Small").mean(spec.column("MSE"))
+    ratio = a / b
+
+    def value(name, col):
+        return result.row_result(name).mean(col)
+
+    def spread(name, col):
+        rr = result.row_result(name)
+        return rr.std(col), len(rr.values(col))
+
+    for kind, factor, expected in (
+        ("less", ratio * 1.01, True),
+        ("less", ratio * 0.99, False),
+        ("greater", ratio * 0.99, True),
+        ("greater", ratio * 1.01, False),
+    ):
+        claim = Claim(kind=kind, fields={"a": "Full", "b": ["Small"], "column": "MSE", "factor": factor})
+        holds, detail = check(claim, spec, value)
+        assert holds is expected, (kind, factor, detail)
+        assert f"{factor:g} x Small" in detail and f"{factor:g} x Small" in statement(claim, spec)
+    # the noise margin is |a - factor b|, the spread sqrt((s_a^2 + (factor s_b)^2) / 2)
+    claim = Claim(kind="greater", fields={"a": "Full", "b": ["Small"], "column": "MSE", "factor": 0.5})
+    sa, sb = spread("Full", spec.column("MSE"))[0], spread("Small", spec.column("MSE"))[0]
+    beyond, text = noise(claim, spec, value, spread)
+    margin, pooled = abs(a - 0.5 * b), ((sa**2 + (0.5 * sb) ** 2) / 2) ** 0.5
+    assert beyond is (margin > pooled)
+    assert f"margin {margin:.{spec.column('MSE').decimals}f}" in text
+
+
 def test_failed_row_makes_dependent_claims_uncheckable():
     result = make_result({**GOOD, "Small": ["failed", "failed"]})
     verdicts = {c.claim.kind: c.holds for c in result.claims}

@@ -46,7 +46,8 @@ def statement(claim: Claim, spec: Spec) -> str:
         return f"{f['a']} is better than {', '.join(f['b'])} on {col.label}"
     if claim.kind in ("less", "greater"):
         rel = "<" if claim.kind == "less" else ">"
-        return f"{f['a']} {rel} {', '.join(f['b'])} on {col.label}"
+        times = f"{f['factor']:g} x " if f.get("factor", 1.0) != 1.0 else ""
+        return f"{f['a']} {rel} {times}{', '.join(f['b'])} on {col.label}"
     if claim.kind == "within":
         tol = f"{f['of_published'] * 100:g} % of" if "of_published" in f else f"{f['abs']:g} of"
         return f"{f['row']}'s {col.label} is within {tol} the published value"
@@ -84,13 +85,16 @@ def check(claim: Claim, spec: Spec, value: Lookup, published: Lookup | None = No
             missing = ", ".join(n for n, v in {f["a"]: a, **bs}.items() if v is None)
             return None, f"no value for {missing}"
 
+        factor = f.get("factor", 1.0)
+
         def ok(x: float, y: float) -> bool:
             if claim.kind == "better":
                 return _better(col, x, y)
-            return x < y if claim.kind == "less" else x > y
+            return x < factor * y if claim.kind == "less" else x > factor * y
 
         verdict = all(ok(a, v) for v in bs.values())
-        detail = f"{f['a']} {_fmt(a, col)} vs " + ", ".join(f"{n} {_fmt(v, col)}" for n, v in bs.items())
+        times = f"{factor:g} x " if factor != 1.0 else ""
+        detail = f"{f['a']} {_fmt(a, col)} vs " + ", ".join(f"{times}{n} {_fmt(v, col)}" for n, v in bs.items())
         return verdict, detail
     if claim.kind == "within":
         v = value(f["row"], col)
@@ -129,14 +133,15 @@ def noise(claim: Claim, spec: Spec, value: Lookup, spread: Spread) -> tuple[bool
     Returns (None, "") for ``within``/``range`` claims and when a compared row has fewer than 2 seeds.
     """
     col = spec.column(claim.fields["column"])
+    factor = claim.fields.get("factor", 1.0)  # less/greater compare a with factor x b: b's spread scales too
     worst: tuple[float, float, float, str] | None = None  # (margin / spread, margin, spread, other row)
     for a, b in _pairs(claim, spec, value):
         (sa, na), (sb, nb) = spread(a, col), spread(b, col)
         va, vb = value(a, col), value(b, col)
         if va is None or vb is None or sa is None or sb is None or na < 2 or nb < 2:
             return None, ""
-        margin = abs(va - vb)
-        pooled = math.sqrt((sa**2 + sb**2) / 2)
+        margin = abs(va - factor * vb)
+        pooled = math.sqrt((sa**2 + (factor * sb) ** 2) / 2)
         ratio = margin / pooled if pooled > 0 else math.inf
         if worst is None or ratio < worst[0]:
             worst = (ratio, margin, pooled, b)

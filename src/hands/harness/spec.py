@@ -42,8 +42,8 @@ MAX_SEEDS = 100
 CLAIM_KINDS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
     "best": (("row", "column"), ("among",)),  # row is best in column (by the column's direction)
     "better": (("a", "b", "column"), ()),  # a beats every row in b (str or list) by the column's direction
-    "less": (("a", "b", "column"), ()),  # mean(a) < mean(b), literally
-    "greater": (("a", "b", "column"), ()),  # mean(a) > mean(b), literally
+    "less": (("a", "b", "column"), ("factor",)),  # mean(a) < factor x mean(b), literally (factor 1 by default)
+    "greater": (("a", "b", "column"), ("factor",)),  # mean(a) > factor x mean(b), literally (e.g. "50x slower")
     "within": (("row", "column"), ("of_published", "abs")),  # |repro - published| <= tolerance
     "range": (("row", "column"), ("min", "max")),  # min <= repro <= max
 }
@@ -373,9 +373,11 @@ def load_spec(path: str | Path) -> Spec:
         if label not in labels:
             raise ck.fail(f"{key}.column", f"no column labelled '{label}'")
         fields["column"] = label
-        for fname in ("of_published", "abs", "min", "max"):
+        for fname in ("of_published", "abs", "min", "max", "factor"):
             if fname in c:
                 fields[fname] = ck.number(c[fname], f"{key}.{fname}")
+        if "factor" in fields and not fields["factor"] > 0:
+            raise ck.fail(f"{key}.factor", f"must be > 0, got {fields['factor']!r}")
         if kind == "within":
             if ("of_published" in c) == ("abs" in c):
                 raise ck.fail(key, "a 'within' claim needs exactly one of of_published, abs")
