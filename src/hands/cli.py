@@ -121,10 +121,10 @@ def cmd_list(args) -> int:
             lines.append(f"{table:<7} {'?':<22} {'-':>4}  invalid spec: {exc}")
             continue
         label = f"{spec.paper.name} (ch. {spec.paper.chapter})" if spec.paper.chapter else spec.paper.name
-        found = summaries(project.tables, table)  # tables/ (full) and tables/<profile>/, highest profile first
-        last = describe(found[0]) if found else "never reproduced"
-        if len(found) > 1:
-            last += " · also " + ", ".join(f"{s.get('profile')} (claims {s.get('score')})" for s in found[1:])
+        made = summaries(project.tables, table)  # tables/ (full) and tables/<profile>/, highest profile first
+        last = describe(made[0]) if made else "never reproduced"
+        if len(made) > 1:
+            last += " · also " + ", ".join(f"{s.get('profile')} (claims {s.get('score')})" for s in made[1:])
         lines.append(f"{table:<7} {label:<22} {len(spec.rows):>4}  {last}")
     print("\n".join(lines))
     return 2 if bad else 0
