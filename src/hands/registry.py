@@ -115,6 +115,17 @@ _BUILTIN: tuple[Paper, ...] = (
         ranges="hands.papers.modelloss.config:RANGES",
         version="2",  # 2: capped E_dissim, fixed sigma_h, E_collision contact radius (single-frame proofs)
     ),
+    Paper(
+        name="rgb2hands",
+        chapter=5,
+        title=THESIS_PAPERS["rgb2hands"][1],
+        tables=("5.2",),
+        run_row="hands.papers.rgb2hands.experiment:run_row",
+        defaults="hands.papers.rgb2hands.config:DEFAULTS",
+        metrics="hands.papers.rgb2hands.config:METRICS",
+        curves="hands.papers.rgb2hands.config:CURVES",
+        ranges="hands.papers.rgb2hands.config:RANGES",
+    ),
 )
 
 _registry: dict[str, Paper] | None = None
