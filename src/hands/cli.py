@@ -89,9 +89,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--port", type=int, default=5000)
     _tracking(p)
 
-    from hands import model_cli
+    from hands import model_cli, track_cli
 
     model_cli.add_parser(sub)
+    track_cli.add_parser(sub)
     return parser
 
 
@@ -279,6 +280,12 @@ def cmd_model(args) -> int:
     return model_cli.run(args)
 
 
+def cmd_track(args) -> int:
+    from hands import track_cli
+
+    return track_cli.run(args)
+
+
 COMMANDS = {
     "list": cmd_list,
     "reproduce": cmd_reproduce,
@@ -286,6 +293,7 @@ COMMANDS = {
     "validate": cmd_validate,
     "ui": cmd_ui,
     "model": cmd_model,
+    "track": cmd_track,
 }
 
 
