@@ -87,6 +87,11 @@ class TwoHandFrames:
         return int(self.rgb.shape[0])
 
     @property
+    def nbytes(self) -> int:
+        """Total size of the arrays, bytes (the in-memory data cache bounds its size by it)."""
+        return sum(int(getattr(self, f.name).nbytes) for f in fields(self))
+
+    @property
     def size(self) -> tuple[int, int]:
         """``(H, W)`` in pixels."""
         return int(self.rgb.shape[1]), int(self.rgb.shape[2])
