@@ -461,11 +461,13 @@ def frame_labels(maps: Any, vertices: np.ndarray, keypoints: np.ndarray, K: np.n
     }
 
 
-def noisy_depth(depth_m: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """Kinect-like depth image (:func:`hands.data.depth.kinect_noise`): ``(H, W)`` float32 metres, 0 = none."""
+def noisy_depth(depth_m: np.ndarray, rng: np.random.Generator, edge_drop_prob: float = 0.5) -> np.ndarray:
+    """Kinect-like depth image (:func:`hands.data.depth.kinect_noise`, 1.5 mm noise, disparity quantisation,
+    ``edge_drop_prob`` of the depth-edge pixels lost): ``(H, W)`` float32 metres, 0 = no reading."""
     from hands.data.depth import kinect_noise
 
-    return (kinect_noise(depth_m * 1000.0, rng, sigma_mm=1.5, edge_drop_prob=0.5) / 1000.0).astype(np.float32)
+    noisy = kinect_noise(depth_m * 1000.0, rng, sigma_mm=1.5, edge_drop_prob=edge_drop_prob)
+    return (noisy / 1000.0).astype(np.float32)
 
 
 def finish_image(img: np.ndarray, rng: np.random.Generator, look: Look, cast: np.ndarray) -> np.ndarray:
