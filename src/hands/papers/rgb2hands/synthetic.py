@@ -443,7 +443,12 @@ def frame_labels(maps: Any, vertices: np.ndarray, keypoints: np.ndarray, K: np.n
     pix_seg = seg[rc, cc].astype(np.int64)
     pix_z = maps.depth[rc, cc]
     kz = keypoints[..., 2]
-    near = np.sqrt(((keypoints[:, :, None, :] - vertices[:, None, :, :]) ** 2).sum(-1)).min(axis=2)
+    d2 = (
+        (keypoints**2).sum(-1)[:, :, None]
+        + (vertices**2).sum(-1)[:, None, :]
+        - 2.0 * np.einsum("hkc,hvc->hkv", keypoints, vertices)
+    )
+    near = np.sqrt(np.clip(d2.min(axis=2), 0.0, None))
     side = np.arange(2)[:, None] + 1
     other_front = (pix_seg > 0) & (pix_seg != side) & (pix_z < kz)
     own_front = (pix_seg == side) & (pix_z < kz - near - OCCLUSION_TOL_M)
@@ -474,7 +479,7 @@ def finish_image(img: np.ndarray, rng: np.random.Generator, look: Look, cast: np
     """Camera stage: blur (``look.blur``), white-balance ``cast (3,)``, sensor noise -> ``(H, W, 3)`` uint8."""
     if look.blur:
         img = _blur3(img)
-    img = img * cast + look.noise * rng.standard_normal(img.shape)
+    img = img * cast + look.noise * rng.standard_normal(img.shape, dtype=np.float32)
     return np.clip(np.rint(img * 255.0), 0, 255).astype(np.uint8)
 
 
