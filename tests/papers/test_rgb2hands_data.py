@@ -161,6 +161,14 @@ def test_occlusion_flags_when_one_hand_covers_the_other():
             c, r = np.rint(lab["keypoints2d"][0]).astype(int).T
             on_right = maps.seg[r, c] == 2
             assert on_right.sum() >= 10 and lab["occluded"][0][on_right].all()
+        if name == "apart":
+            assert np.any(lab["inter"] != 0)
+    # a hand out of view: its keypoints are all hidden and the inter-hand map is a constant 0 (frames.py)
+    v, kp = _posed(assets.model, [1.0, 0.0, 0.6])
+    maps = render_two_hands(v, (assets.faces[0], assets.faces[1]), K, 64, 64, assets.features, kp[:, 0])
+    lab = synthetic.frame_labels(maps, v, kp, K)
+    assert lab["occluded"][0].all() and not lab["occluded"][1].any()
+    assert np.all(lab["inter"] == 0) and np.any(lab["intra"] != 0)
     assert counts["covered"][0] >= 15 > 5 >= counts["apart"][0]
     assert counts["covered"][1] == counts["apart"][1] == 0  # the front hand, palm to the camera, is all visible
 

@@ -28,8 +28,8 @@ two-hand frames (A.4). This module imitates each step, so that the data ablation
    articulation targets with std 3 deg per axis-angle component, root rotation 2 deg, translation 3 mm per axis
    (each a piecewise-constant track held 0.5-1.5 s and smoothed by :func:`hands.data.motion.smooth_track`,
    ``tau = 6`` frames, which shrinks the stds by roughly a third), and a constant shape error with std 0.3 per
-   coefficient. The resulting 3-D keypoint error is about 8 mm mean (3 sequences x 20 frames, seed 0; the tests
-   check 4-16 mm), the tracker silhouettes overlap the true ones with IoU ~0.8 at 128 px.
+   coefficient. The resulting 3-D keypoint error is about 7.5-8 mm mean (seed 0; the tests check 4-16 mm), and
+   the tracker's silhouettes overlap the true ones with IoU ~0.8.
 5. **Holes (A.3).** The labels are seen by the depth camera, ``BASELINE_M`` = 2.5 cm to the right of the colour
    camera (same intrinsics), and transferred to the colour image: a labelled colour pixel whose 3-D point is hidden
    from the depth camera (its depth render is > 5 mm in front of it: the parallax shadow beside every depth
@@ -37,8 +37,9 @@ two-hand frames (A.4). This module imitates each step, so that the data ablation
    :func:`hands.data.depth.kinect_noise`) gets no label; so does a random blob or two near the hands. The loss mask
    is the intersection of the depth foreground and the colour-key foreground (A.3): ``label_mask`` is False in the
    holes and where the tracker's silhouette and the colour-key matte disagree. In the holes ``dense``, ``intra``
-   and ``inter`` are 0; ``seg`` keeps the tracker's label (masked anyway). At 128 px about a quarter of the hand
-   pixels are masked (hands are ~30 px wide, so edges and the 6-px parallax shadow weigh much).
+   and ``inter`` are 0; ``seg`` keeps the tracker's label (masked anyway). Measured (3 sequences x 10 frames, seed 0):
+   21 / 28 / 49 % of the tracker's hand pixels are masked at 128 / 64 / 32 px (hands are ~30 px wide at 128 px,
+   so their edges and the parallax shadow, ``f b / z`` ~ 6 px at 128 px, weigh much; at 32 px most is edge).
 
 ``depth`` is the true hands' rendered depth with Kinect-like noise (colour-aligned); ``annotated`` every 5th
 frame. The sets differ in appearance statistics (real-like: the test camera's blur, cast and noise, the test

@@ -27,7 +27,8 @@ frontal light, indoor backgrounds, a narrower range of tones) and ``"lab"`` (the
 :mod:`.reallike`, recorded with the test camera and lighting, then green-screen keyed onto new backgrounds).
 
 Labels (every field of :class:`~hands.papers.rgb2hands.frames.TwoHandFrames`, computed by :func:`frame_labels`):
-``intra = rel_depth_m / palm`` and ``inter = inter_m / palm`` with the palm length of the pixel's own hand;
+``intra = rel_depth_m / palm`` and ``inter = inter_m / palm`` with the palm length of the pixel's own hand
+(``inter`` = 0 when one hand has no pixel in the image);
 ``occluded[h, j]``: the keypoint projects outside the image, or onto a pixel where the other hand's surface is in
 front of it, or where its own hand's surface lies more than ``near_j + 1 cm`` in front of it (``near_j`` = the
 keypoint's distance to its own hand's nearest vertex: joints sit inside the fingers, so the skin over a visible
@@ -51,7 +52,16 @@ test_frames        10     30     80
 =================  =====  =====  ======
 
 ``n_train_sequences x train_frames`` frames per training set (full: 1,200 synthetic + 1,200 real-like) and
-``n_test_sequences x test_frames`` per test set. A frame holds ``29 H W`` bytes plus ~2 kB (full: 0.48 MB).
+``n_test_sequences x test_frames`` per test set. A frame holds ``29 H W`` bytes plus ~2 kB in memory (full:
+0.48 MB, all four sets 1.46 GB); on disk (compressed ``.npz``) ~62 kB at 128 px.
+
+Measured (``benchmarks/bench_rgb2hands_data.py``, 40-frame sequences, one thread, on the shared 2-core machine
+under a load of ~4, so upper bounds): the synthetic frames take 3.8 / 12 ms per frame at 64 / 128 px (one bare
+``render_two_hands`` call: 2.4 / 2.1 ms), the real-like ones 26 / 37 ms including their motions; the motions
+themselves (:func:`hands.data.motion.generate_motion`, ``rgb2hands`` regime) 67-84 ms per frame dominate
+``make_sets`` (tiny: 1.3 s, smoke: 15 s). Left/right keypoint-box IoU of the full test sets (4 x 80 frames, Fig.
+5.6): ``test_tzionas`` median 0.00 (0 % of the frames > 0: these four sequences never bring the hands close),
+``test_rgb2hands`` median 0.26, 99 % > 0, 61 % > 0.2, 24 % > 0.4; 16 % / 29 % of the keypoints occluded.
 """
 
 from __future__ import annotations
@@ -435,6 +445,7 @@ def frame_labels(maps: Any, vertices: np.ndarray, keypoints: np.ndarray, K: np.n
     fg = seg > 0
     own = np.clip(seg.astype(np.int64) - 1, 0, 1)
     inv_palm = np.where(fg, 1.0 / palm[own], 0.0)
+    both_seen = bool(np.any(seg == 1) and np.any(seg == 2))  # else inter is a constant 0 (frames.py)
     kp2d = np.asarray(project(keypoints, K), dtype=np.float64)
     c = np.rint(kp2d[..., 0]).astype(np.int64)
     r = np.rint(kp2d[..., 1]).astype(np.int64)
@@ -458,7 +469,7 @@ def frame_labels(maps: Any, vertices: np.ndarray, keypoints: np.ndarray, K: np.n
         "seg": seg.astype(np.uint8),
         "dense": np.where(fg[..., None], maps.dense, 0.0).astype(np.float32),
         "intra": (maps.rel_depth_m * inv_palm).astype(np.float32),
-        "inter": (maps.inter_m * inv_palm).astype(np.float32),
+        "inter": (maps.inter_m * inv_palm * both_seen).astype(np.float32),
         "keypoints2d": kp2d,
         "occluded": ~inside | other_front | own_front,
         "heat_sigma": (HEAT_SIGMA_FACTOR * edge).astype(np.float32),
