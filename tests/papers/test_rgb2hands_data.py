@@ -218,6 +218,11 @@ def test_make_sets_cache_and_fixed_test_sets(tmp_path):
     MEMORY.clear()
     first = synthetic.make_sets(cfg, "builtin", tmp_path, seed=0)
     assert sorted(first) == sorted(synthetic.SET_NAMES)
+    for frames in first.values():
+        _check_fields(frames, 3, 32)
+        assert not frames.rgb.flags.writeable  # shared through the memory cache
+    assert first["train_reallike"].sequence[0] == synthetic.REALLIKE_FIRST_SEQUENCE
+    assert first["train_synthetic"].sequence[0] == first["test_tzionas"].sequence[0] == 0
     assert len(list(tmp_path.glob("*.npz"))) == 4
     MEMORY.clear()
     second = synthetic.make_sets(cfg, "builtin", tmp_path, seed=0)  # read back from the files

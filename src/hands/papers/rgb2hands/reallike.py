@@ -183,8 +183,9 @@ def generate_reallike(
     n_persons: int = 4,
     hand_model: str = "builtin",
     return_truth: bool = False,
+    first_sequence_id: int = 0,
 ) -> TwoHandFrames | tuple[TwoHandFrames, RealLikeTruth]:
-    """The real-like set (module docstring): ``n_sequences x n_frames`` frames, sequence ids ``0..n-1``.
+    """The real-like set (module docstring): ``n_sequences x n_frames`` frames, ids from ``first_sequence_id``.
 
     Deterministic in the arguments (motions from seeds ``seed * 100003 + i``, persons from
     ``default_rng([seed, 3, p])``, everything else from ``default_rng([seed, 2, i])``).
@@ -197,6 +198,7 @@ def generate_reallike(
         n_persons: recorded persons (>= 1).
         hand_model: hand model source.
         return_truth: also return the :class:`RealLikeTruth`.
+        first_sequence_id: the ``sequence`` id of the first sequence.
 
     Returns:
         :class:`TwoHandFrames` (labels = the tracker's), and the truth if asked.
@@ -294,7 +296,7 @@ def generate_reallike(
         out["pose"][:] = pose_f
         out["global_orient"][:] = orient_f
         out["transl"][:] = transl_f
-        out["sequence"][:] = i
+        out["sequence"][:] = int(first_sequence_id) + i
         out["frame"][:] = np.arange(t_n)
         out["annotated"][:] = np.arange(t_n) % syn.ANNOTATE_EVERY == 0
         parts.append(TwoHandFrames(**out))

@@ -38,8 +38,10 @@ projected vertices; the depth image is the rendered depth with Kinect-like noise
 5th frame (frame 0, 5, ...).
 
 Data sets (:func:`make_sets`): ``train_synthetic`` (half of the sequences in each regime, ``"synthetic"`` look,
-seeded by the run's seed), ``train_reallike`` (:mod:`.reallike`), ``test_tzionas`` / ``test_rgb2hands`` (``"test"``
-look, a fixed data seed: the same for every run seed). Sizes come from the ``data`` config (:data:`DATA_DEFAULTS`):
+seeded by the run's seed; sequence ids from 0), ``train_reallike`` (:mod:`.reallike`; ids from
+:data:`REALLIKE_FIRST_SEQUENCE`, so the two training sets can be concatenated), ``test_tzionas`` /
+``test_rgb2hands`` (``"test"`` look, a fixed data seed: the same for every run seed). Sizes come from the
+``data`` config (:data:`DATA_DEFAULTS`):
 
 =================  =====  =====  ======
 key                tiny   smoke  full
@@ -81,6 +83,7 @@ __all__ = [
     "GENERATOR_VERSION",
     "LOOKS",
     "SKIN_RAMP",
+    "REALLIKE_FIRST_SEQUENCE",
     "TEST_DATA_SEED",
     "HandAssets",
     "Look",
@@ -93,6 +96,7 @@ __all__ = [
 
 GENERATOR_VERSION = "rgb2hands-synthetic-1"
 TEST_DATA_SEED = 7_000_001  # fixed seed of the two test sets (the same for every run seed)
+REALLIKE_FIRST_SEQUENCE = 10_000  # train_reallike's sequence ids start here (distinct from train_synthetic's)
 ANNOTATE_EVERY = 5
 HEAT_SIGMA_FACTOR = 0.07  # 5.4.1: Gaussian radius = 0.07 x the crop (box) edge
 OCCLUSION_TOL_M = 0.01
@@ -582,8 +586,9 @@ def generate_synthetic(
     regimes: tuple[str, ...] = ("tzionas", "rgb2hands"),
     look: str | Look = "synthetic",
     hand_model: str = "builtin",
+    first_sequence_id: int = 0,
 ) -> TwoHandFrames:
-    """Synthetic sequences: sequence ``i`` has regime ``regimes[i % len(regimes)]`` and id ``i``.
+    """Synthetic sequences: sequence ``i`` has regime ``regimes[i % len(regimes)]`` and id ``first_sequence_id + i``.
 
     Deterministic in all arguments: the motion of sequence ``i`` comes from seed ``seed * 100003 + i``
     (:func:`hands.data.motion.generate_motion`), its appearance from ``default_rng([seed, 1, i])``.
@@ -596,6 +601,7 @@ def generate_synthetic(
         regimes: motion regimes, cycled over the sequences.
         look: a :data:`LOOKS` name or a :class:`Look`.
         hand_model: hand model source.
+        first_sequence_id: the ``sequence`` id of the first sequence.
 
     Returns:
         :class:`TwoHandFrames` of ``n_sequences x n_frames`` frames, sequences consecutive.
@@ -615,7 +621,7 @@ def generate_synthetic(
         cfg = MotionConfig(regime=regimes[i % len(regimes)], n_frames=int(n_frames), hand_model=hand_model)
         motion = generate_motion(int(seed) * 100003 + i, cfg, cam)
         rng = np.random.default_rng([int(seed), 1, i])
-        parts.append(render_sequence(motion, lk, rng, assets, i))
+        parts.append(render_sequence(motion, lk, rng, assets, int(first_sequence_id) + i))
     return TwoHandFrames.concatenate(parts)
 
 
@@ -679,7 +685,12 @@ def make_sets(data_config: dict, hand_model: str, cache_dir: Path | None, seed: 
         "train_reallike": (
             int(seed),
             lambda: reallike.generate_reallike(
-                s["n_train_sequences"], s["train_frames"], px, int(seed), hand_model=hand_model
+                s["n_train_sequences"],
+                s["train_frames"],
+                px,
+                int(seed),
+                hand_model=hand_model,
+                first_sequence_id=REALLIKE_FIRST_SEQUENCE,
             ),
         ),
         "test_tzionas": (
