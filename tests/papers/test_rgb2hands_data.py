@@ -235,6 +235,9 @@ def test_make_sets_cache_and_fixed_test_sets(tmp_path):
     assert len(list(tmp_path.glob("*.npz"))) == 6  # only the two training sets are new
     np.testing.assert_array_equal(other["test_rgb2hands"].rgb, first["test_rgb2hands"].rgb)
     assert not np.array_equal(other["train_synthetic"].rgb, first["train_synthetic"].rgb)
+    other_tests = synthetic.make_sets({**cfg, "seed": 1}, "builtin", None, seed=0)  # the data seed moves them
+    assert not np.array_equal(other_tests["test_rgb2hands"].rgb, first["test_rgb2hands"].rgb)
+    np.testing.assert_array_equal(other_tests["train_synthetic"].rgb, first["train_synthetic"].rgb)
     MEMORY.clear()
     with pytest.raises(HandsError, match="image_px"):
         synthetic.make_sets({"image_px": 40}, "builtin", None, 0)
@@ -243,15 +246,39 @@ def test_make_sets_cache_and_fixed_test_sets(tmp_path):
 
 
 def test_figures_are_written(tmp_path, syn):
-    sets = {"test_tzionas": syn.subset(syn.sequence == 0), "test_rgb2hands": syn.subset(syn.sequence == 1)}
+    sets = {"test_tzionas": syn.subset(syn.sequence == 0), "RGB2HANDS-like": syn.subset(syn.sequence == 1)}
     stats = iou_figure(tmp_path / "fig5.6.png", sets)
     assert (tmp_path / "fig5.6.png").stat().st_size > 1000
-    assert 0 <= stats["test_rgb2hands median"] <= 1
+    ious = frame_ious(sets["RGB2HANDS-like"])
+    assert stats["RGB2HANDS-like median"] == pytest.approx(np.median(ious[syn.annotated[5:]]))
+    assert 0 <= stats["TZIONAS-like median"] <= 1
+    # missing keypoints are left out of the boxes; a hand without any makes the frame's IoU NaN
+    kp = syn.keypoints2d.copy()
+    kp[0, 0, 5:] = np.nan
+    kp[1, 1] = np.nan
+    part = TwoHandFrames(**{**syn.to_arrays(), "keypoints2d": kp})
+    ious = frame_ious(part)
+    assert np.isfinite(ious[0]) and np.isnan(ious[1]) and ious[2] == frame_ious(syn)[2]
     preview_figure(tmp_path / "preview.png", syn, 3)
     assert (tmp_path / "preview.png").stat().st_size > 1000
 
 
 # ------------------------------------------------------------------------------------------ user data
+def test_make_sets_with_user_data_replaces_the_test_sets(tmp_path, syn):
+    cfg = {"image_px": 32, "n_train_sequences": 1, "train_frames": 3, "n_test_sequences": 1, "test_frames": 3}
+    userdata.write_user_folder(syn, tmp_path / "one")
+    sets = synthetic.make_sets(cfg, "builtin", None, 0, data_dir=tmp_path / "one")
+    assert sets["test_tzionas"] is sets["test_rgb2hands"] and userdata.is_user_frames(sets["test_tzionas"])
+    np.testing.assert_array_equal(sets["test_rgb2hands"].rgb, syn.rgb)
+    assert len(sets["train_synthetic"]) == 3
+    userdata.write_user_folder(syn.subset(syn.sequence == 1), tmp_path / "split" / "test_rgb2hands")
+    sets = synthetic.make_sets(cfg, "builtin", None, 0, data_dir=tmp_path / "split")
+    assert userdata.is_user_frames(sets["test_rgb2hands"]) and len(sets["test_rgb2hands"]) == 5
+    assert not userdata.is_user_frames(sets["test_tzionas"])  # absent: stays synthetic
+    with pytest.raises(HandsError, match="data folder not found"):
+        synthetic.make_sets(cfg, "builtin", None, 0, data_dir=tmp_path / "nowhere")
+
+
 def test_userdata_round_trip(tmp_path, syn):
     userdata.write_user_folder(syn, tmp_path)
     back = userdata.load_user_frames(tmp_path)

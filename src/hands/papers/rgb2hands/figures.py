@@ -17,11 +17,19 @@ __all__ = ["frame_ious", "heatmaps", "iou_figure", "preview_figure"]
 
 
 def frame_ious(frames: TwoHandFrames) -> np.ndarray:
-    """``(N,)`` IoU of the left and right hands' keypoint boxes per frame, in [0, 1]."""
-    from hands.data.motion import box_iou, hand_boxes
+    """``(N,)`` IoU of the left and right hands' keypoint boxes per frame, in [0, 1].
 
-    boxes = hand_boxes(np.asarray(frames.keypoints2d))  # (N, 2, 4)
-    return box_iou(boxes[:, 0], boxes[:, 1])
+    Missing (NaN) keypoints are left out of the boxes; a frame where a hand has no keypoint at all gets NaN.
+    """
+    from hands.data.motion import box_iou
+
+    kp = np.asarray(frames.keypoints2d, dtype=np.float64)  # (N, 2, 21, 2)
+    ok = np.isfinite(kp).all(axis=-1).any(axis=-1).all(axis=-1)  # (N,)
+    big = np.where(np.isfinite(kp), kp, np.inf)
+    small = np.where(np.isfinite(kp), kp, -np.inf)
+    boxes = np.concatenate([big.min(axis=2), small.max(axis=2)], axis=-1)  # (N, 2, 4)
+    boxes = np.where(ok[:, None, None], boxes, 0.0)
+    return np.where(ok, box_iou(boxes[:, 0], boxes[:, 1]), np.nan)
 
 
 def heatmaps(frames: TwoHandFrames, index: int) -> np.ndarray:
@@ -37,15 +45,20 @@ def heatmaps(frames: TwoHandFrames, index: int) -> np.ndarray:
     return np.exp(-d2 / (2.0 * sig**2)).reshape(-1, h, w).astype(np.float32)
 
 
+_LABELS = {"test_tzionas": "TZIONAS-like", "test_rgb2hands": "RGB2HANDS-like"}
+
+
 def iou_figure(path: str | Path, sets: dict[str, TwoHandFrames]) -> dict[str, float]:
-    """Fig. 5.6: percentage of frames whose left/right box IoU exceeds each threshold, test_tzionas vs test_rgb2hands.
+    """Fig. 5.6: percentage of frames whose left/right box IoU exceeds each threshold, one curve per set.
 
     Args:
         path: the PNG to write.
-        sets: :func:`~hands.papers.rgb2hands.synthetic.make_sets` output (needs ``test_tzionas``, ``test_rgb2hands``).
+        sets: ``{label: frames}`` in legend order, e.g. ``{"TZIONAS-like": ..., "RGB2HANDS-like": ...}``
+            (the keys ``test_tzionas`` / ``test_rgb2hands`` of :func:`~.synthetic.make_sets` are shown with
+            those labels). Only the annotated frames count, as in the thesis.
 
     Returns:
-        ``{"<set> median": ..., "<set> >0.2": ...}`` the medians and the fractions above 0.2 of each set.
+        ``{"<label> median": ..., "<label> >0.2": ...}``: each set's median IoU and fraction of frames above 0.2.
     """
     import matplotlib
 
@@ -57,15 +70,20 @@ def iou_figure(path: str | Path, sets: dict[str, TwoHandFrames]) -> dict[str, fl
     thresholds = np.linspace(0.0, 1.0, 101)
     fig, ax = plt.subplots(figsize=(4.5, 3.2), dpi=120)
     stats: dict[str, float] = {}
-    for name, label, style in (("test_tzionas", "TZIONAS-like", "-"), ("test_rgb2hands", "RGB2HANDS-like", "--")):
-        ious = frame_ious(sets[name])
-        ax.plot(thresholds, 100.0 * iou_exceedance(ious, thresholds), style, label=label)
-        stats[f"{name} median"] = float(np.median(ious))
-        stats[f"{name} >0.2"] = float(np.mean(ious > 0.2))
+    for k, (name, frames) in enumerate(sets.items()):
+        label = _LABELS.get(name, name)
+        ann = np.asarray(frames.annotated, dtype=bool)
+        ious = frame_ious(frames.subset(ann) if ann.any() else frames)
+        ious = ious[np.isfinite(ious)]
+        if ious.size == 0:
+            continue
+        ax.plot(thresholds, 100.0 * iou_exceedance(ious, thresholds), ("-", "--", ":", "-.")[k % 4], label=label)
+        stats[f"{label} median"] = float(np.median(ious))
+        stats[f"{label} >0.2"] = float(np.mean(ious > 0.2))
     ax.set_xlabel("IoU threshold (left/right hand boxes)")
     ax.set_ylabel("frames with IoU > threshold (%)")
     ax.set_xlim(0, 1)
-    ax.set_ylim(0, 100)
+    ax.set_ylim(-2, 102)
     ax.grid(alpha=0.3)
     ax.legend()
     fig.tight_layout()

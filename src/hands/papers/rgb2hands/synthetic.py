@@ -630,19 +630,22 @@ SET_NAMES = ("train_synthetic", "train_reallike", "test_tzionas", "test_rgb2hand
 
 
 def data_sizes(data_config: dict) -> dict[str, int]:
-    """The size keys of :data:`DATA_DEFAULTS` from a ``data`` config (missing keys: the ``tiny`` values).
+    """The size keys of :data:`DATA_DEFAULTS` and ``seed`` from a ``data`` config (missing keys: the ``tiny``
+    values and seed 0; other keys, e.g. the ``synthetic`` / ``reallike`` switches of run_row, are ignored).
 
     Raises:
-        HandsError: a size that is not a positive integer (``image_px`` a multiple of 16 or 32 px).
+        HandsError: a size that is not a positive integer (``image_px``: a multiple of 16, >= 32), a negative seed.
     """
     from hands.errors import HandsError
 
-    sizes = dict(DATA_DEFAULTS["tiny"])
+    sizes = {**DATA_DEFAULTS["tiny"], "seed": 0}
     for k in sizes:
         if k in data_config:
             v = data_config[k]
-            if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < 1:
-                raise HandsError(f"data.{k}: expected a positive integer, got {v!r}")
+            if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < (0 if k == "seed" else 1):
+                raise HandsError(
+                    f"data.{k}: expected a {'non-negative' if k == 'seed' else 'positive'} integer, got {v!r}"
+                )
             sizes[k] = int(v)
     if sizes["image_px"] % 16 or sizes["image_px"] < 32:
         raise HandsError(f"data.image_px: expected a multiple of 16, >= 32, got {sizes['image_px']}")
@@ -657,15 +660,22 @@ def _readonly(frames: TwoHandFrames) -> TwoHandFrames:
     return frames
 
 
-def make_sets(data_config: dict, hand_model: str, cache_dir: Path | None, seed: int) -> dict[str, TwoHandFrames]:
+def make_sets(
+    data_config: dict, hand_model: str, cache_dir: Path | None, seed: int, data_dir: Path | None = None
+) -> dict[str, TwoHandFrames]:
     """The four data sets of the chapter, each cached by :func:`hands.data.cache.cached` (one file per set).
 
     Args:
-        data_config: the ``data`` config: the keys of :data:`DATA_DEFAULTS` (missing ones take the ``tiny``
-            values; other keys are ignored).
+        data_config: the ``data`` config: the keys of :data:`DATA_DEFAULTS` and ``seed`` (the data seed of the
+            test sets, default 0; see :func:`data_sizes`).
         hand_model: hand model source (``"builtin"`` or a MANO file/folder).
         cache_dir: cache folder (None: no disk cache).
-        seed: the run's seed; the training sets depend on it, the test sets use :data:`TEST_DATA_SEED`.
+        seed: the run's seed; the training sets depend on it. The test sets do not: they use the data seed
+            ``TEST_DATA_SEED + 2 x data.seed`` (``test_tzionas``) and ``+ 1`` (``test_rgb2hands``).
+        data_dir: the user's ``--data`` folder (:mod:`.userdata` format), or None. Its sets replace the test sets:
+            ``DIR/test_tzionas`` and ``DIR/test_rgb2hands``, where present, each replace that set (a missing one
+            stays synthetic); a folder with neither is one user set given under both test keys. Not cached (read
+            each time).
 
     Returns:
         ``{"train_synthetic", "train_reallike", "test_tzionas", "test_rgb2hands": TwoHandFrames}`` (read-only
@@ -673,52 +683,56 @@ def make_sets(data_config: dict, hand_model: str, cache_dir: Path | None, seed: 
     """
     from hands.data.cache import cached, fingerprint
     from hands.papers.rgb2hands import reallike
-    from hands.papers.rgb2hands.frames import TwoHandFrames as _F
 
     s = data_sizes(data_config)
     px = s["image_px"]
+    test_seed = TEST_DATA_SEED + 2 * s["seed"]
+    n_tr, f_tr, n_te, f_te = s["n_train_sequences"], s["train_frames"], s["n_test_sequences"], s["test_frames"]
     builders = {
         "train_synthetic": (
             int(seed),
-            lambda: generate_synthetic(s["n_train_sequences"], s["train_frames"], px, int(seed), hand_model=hand_model),
+            lambda: generate_synthetic(n_tr, f_tr, px, int(seed), hand_model=hand_model),
         ),
         "train_reallike": (
             int(seed),
             lambda: reallike.generate_reallike(
-                s["n_train_sequences"],
-                s["train_frames"],
-                px,
-                int(seed),
-                hand_model=hand_model,
-                first_sequence_id=REALLIKE_FIRST_SEQUENCE,
+                n_tr, f_tr, px, int(seed), hand_model=hand_model, first_sequence_id=REALLIKE_FIRST_SEQUENCE
             ),
         ),
         "test_tzionas": (
-            TEST_DATA_SEED,
-            lambda: generate_synthetic(
-                s["n_test_sequences"], s["test_frames"], px, TEST_DATA_SEED, ("tzionas",), "test", hand_model
-            ),
+            test_seed,
+            lambda: generate_synthetic(n_te, f_te, px, test_seed, ("tzionas",), "test", hand_model),
         ),
         "test_rgb2hands": (
-            TEST_DATA_SEED + 1,
-            lambda: generate_synthetic(
-                s["n_test_sequences"], s["test_frames"], px, TEST_DATA_SEED + 1, ("rgb2hands",), "test", hand_model
-            ),
+            test_seed + 1,
+            lambda: generate_synthetic(n_te, f_te, px, test_seed + 1, ("rgb2hands",), "test", hand_model),
         ),
     }
-    names = [f.name for f in fields(_F)]
+    user: dict[str, TwoHandFrames] = {}
+    if data_dir is not None:
+        from hands.papers.rgb2hands.userdata import load_user_frames
+
+        root = Path(data_dir)
+        parts = {k: root / k for k in ("test_tzionas", "test_rgb2hands") if (root / k).is_dir()}
+        if parts:
+            user = {k: _readonly(load_user_frames(p)) for k, p in parts.items()}
+        else:
+            frames = _readonly(load_user_frames(root))
+            user = {"test_tzionas": frames, "test_rgb2hands": frames}
+    names = [f.name for f in fields(TwoHandFrames)]
     out = {}
     for name, (data_seed, build) in builders.items():
+        if name in user:
+            out[name] = user[name]
+            continue
         train = name.startswith("train")
-        n_seq = s["n_train_sequences"] if train else s["n_test_sequences"]
-        n_fr = s["train_frames"] if train else s["test_frames"]
         version = reallike.GENERATOR_VERSION if name == "train_reallike" else GENERATOR_VERSION
         fp = fingerprint(
             f"rgb2hands.{name}",
             f"{version}+{_motion_version()}",
             image_px=px,
-            n_sequences=n_seq,
-            n_frames=n_fr,
+            n_sequences=n_tr if train else n_te,
+            n_frames=f_tr if train else f_te,
             seed=data_seed,
             hand_model=str(hand_model),
         )
@@ -727,7 +741,7 @@ def make_sets(data_config: dict, hand_model: str, cache_dir: Path | None, seed: 
             fp,
             lambda b=build: _readonly(b()),
             lambda f: f.to_arrays(),
-            lambda arrays, _fp: _readonly(_F.from_arrays(arrays)),
+            lambda arrays, _fp: _readonly(TwoHandFrames.from_arrays(arrays)),
             required=names,
         )
     return out
