@@ -735,6 +735,7 @@ def make_sets(
             n_frames=f_tr if train else f_te,
             seed=data_seed,
             hand_model=str(hand_model),
+            params=_generator_params(),
         )
         out[name] = cached(
             cache_dir,
@@ -745,6 +746,21 @@ def make_sets(
             required=names,
         )
     return out
+
+
+def _generator_params() -> dict[str, Any]:
+    """The module constants the sets depend on (in the fingerprint besides the versions)."""
+    from dataclasses import asdict
+
+    from hands.papers.rgb2hands import reallike
+
+    return {
+        "looks": {k: asdict(v) for k, v in LOOKS.items()},
+        "skin": SKIN_RAMP.tolist(),
+        "tracker": reallike.TRACKER_ERROR,
+        "baseline_m": reallike.BASELINE_M,
+        "annotate_every": ANNOTATE_EVERY,
+    }
 
 
 def _motion_version() -> str:
