@@ -300,13 +300,19 @@ def test_userdata_round_trip(tmp_path, syn):
 
 
 def test_userdata_null_joint_is_missing_and_occluded(tmp_path, syn):
-    seq = userdata.write_user_folder(syn.subset(syn.sequence == 0), tmp_path)[0]
+    every = TwoHandFrames(**{**syn.to_arrays(), "annotated": np.ones(len(syn), bool)})
+    seq = userdata.write_user_folder(every.subset(syn.sequence == 0), tmp_path)[0]
     ann = json.loads((seq / "annotations.json").read_text())
     ann["frames"][0]["left"]["joints2d"][3] = None
     ann["frames"][0]["left"]["occluded"][3] = False
+    ann["frames"][1]["right"] = None  # a hand not annotated in a frame
     (seq / "annotations.json").write_text(json.dumps(ann))
     back = userdata.load_user_frames(tmp_path)
     assert np.isnan(back.keypoints2d[0, 0, INTERIOR_14[3]]).all() and back.occluded[0, 0, INTERIOR_14[3]]
+    assert not np.isnan(back.keypoints2d[0, 0, INTERIOR_14[4]]).any()
+    t = ann["frames"][1]["frame"]
+    assert back.annotated[t] and np.isnan(back.keypoints2d[t, 1]).all() and back.occluded[t, 1].all()
+    assert np.isfinite(back.keypoints2d[t, 0, list(INTERIOR_14)]).all()
 
 
 @pytest.mark.parametrize(

@@ -20,7 +20,7 @@ Folder format::
           "left":  {"joints2d": [[u, v] | null] * 14,     # pixels; null = not annotated
                     "occluded": [true | false] * 14,      # annotator's occlusion flag
                     "joints3d": [[x, y, z] | null] * 14}, # optional: metres, camera frame
-          "right": {...}
+          "right": {...}                                  # or null: that hand not annotated in this frame
         }
       ]
     }
@@ -147,7 +147,11 @@ def _load_sequence(seq_dir: Path, seq_id: int) -> tuple[dict[str, np.ndarray], t
                 raise ValueError(f"{where}.frame: frame {t} is annotated twice")
             annotated[t] = True
             for h, side in enumerate(_SIDES):
-                hand = entry.get(side)
+                if side not in entry:
+                    raise ValueError(f"{where}: missing '{side}' (null if that hand is not annotated)")
+                hand = entry[side]
+                if hand is None:  # the hand is not annotated in this frame (e.g. out of view)
+                    continue
                 if not isinstance(hand, dict):
                     raise ValueError(f"{where}.{side}: expected an object with 'joints2d' and 'occluded'")
                 j2 = _points(hand.get("joints2d"), 2, f"{where}.{side}.joints2d")
