@@ -11,7 +11,9 @@ Measures, in the same run and for each image size:
 * the motion generation itself (:func:`hands.data.motion.generate_motion`), which dominates ``make_sets``;
 * the cache read and its size per frame.
 
-Run: ``OMP_NUM_THREADS=1 python benchmarks/bench_rgb2hands_data.py [--frames 40] [--sizes 64 128]``
+Times are CPU seconds of this process (``time.process_time``), so that a shared, loaded machine does not inflate
+them; run single-threaded. Run: ``OMP_NUM_THREADS=1 python benchmarks/bench_rgb2hands_data.py [--frames 40]
+[--sizes 64 128]``
 """
 
 from __future__ import annotations
@@ -41,22 +43,22 @@ def main() -> None:
     n = args.frames
     for px in args.sizes:
         cam = default_camera().resized(px, px)
-        t = time.perf_counter()
+        t = time.process_time()
         motion = generate_motion(0, MotionConfig(regime="rgb2hands", n_frames=n), cam)
-        t_motion = (time.perf_counter() - t) / n
-        t = time.perf_counter()
+        t_motion = (time.process_time() - t) / n
+        t = time.process_time()
         for i in range(n):
             render_two_hands(
                 motion.vertices[i], (assets.faces[0], assets.faces[1]), cam.K, px, px, assets.features,
                 motion.keypoints[i, :, 0],
             )  # fmt: skip
-        base = (time.perf_counter() - t) / n
-        t = time.perf_counter()
+        base = (time.process_time() - t) / n
+        t = time.process_time()
         synthetic.render_sequence(motion, synthetic.LOOKS["synthetic"], np.random.default_rng(0), assets, 0)
-        syn = (time.perf_counter() - t) / n
-        t = time.perf_counter()
+        syn = (time.process_time() - t) / n
+        t = time.process_time()
         reallike.generate_reallike(1, n, px, 0)
-        real = (time.perf_counter() - t) / n
+        real = (time.process_time() - t) / n
         print(
             f"{px:4d} px  baseline render {base * 1e3:6.2f} ms/frame | synthetic {syn * 1e3:6.2f} ms/frame "
             f"({syn / base:4.2f} x) | real-like incl. motion {real * 1e3:6.2f} ms/frame ({real / base:4.2f} x) | "
@@ -66,16 +68,16 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         cfg = {"image_px": px, "n_train_sequences": 1, "train_frames": n, "n_test_sequences": 1, "test_frames": n}
         MEMORY.clear()
-        t = time.perf_counter()
+        t = time.process_time()
         synthetic.make_sets(cfg, "builtin", tmp, 0)
-        build = time.perf_counter() - t
+        build = time.process_time() - t
         files = sorted(Path(tmp).glob("*.npz"))
         MEMORY.clear()
-        t = time.perf_counter()
+        t = time.process_time()
         names = list(TwoHandFrames.__dataclass_fields__)
         for f in files:
             TwoHandFrames.from_arrays(read_npz(f, names))
-        read = time.perf_counter() - t
+        read = time.process_time() - t
         size = sum(f.stat().st_size for f in files)
         print(
             f"make_sets at {px} px: {build / (4 * n) * 1e3:.1f} ms/frame incl. motion; cache read "

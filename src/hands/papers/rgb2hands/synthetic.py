@@ -57,10 +57,10 @@ test_frames        10     30     80
 ``n_test_sequences x test_frames`` per test set. A frame holds ``29 H W`` bytes plus ~2 kB in memory (full:
 0.48 MB, all four sets 1.46 GB); on disk (compressed ``.npz``) ~62 kB at 128 px.
 
-Measured (``benchmarks/bench_rgb2hands_data.py``, 40-frame sequences, one thread, on the shared 2-core machine
-under a load of ~4, so upper bounds): the synthetic frames take 3.8 / 12 ms per frame at 64 / 128 px (one bare
-``render_two_hands`` call: 2.4 / 2.1 ms), the real-like ones 26 / 37 ms including their motions; the motions
-themselves (:func:`hands.data.motion.generate_motion`, ``rgb2hands`` regime) 67-84 ms per frame dominate
+Measured (``benchmarks/bench_rgb2hands_data.py``, 40-frame sequences, one thread, CPU time of the process on the
+shared 2-core machine): the synthetic frames take 3.8 / 5.9 ms per frame at 64 / 128 px (one bare
+``render_two_hands`` call: 1.5 / 1.8 ms), the real-like ones 10 / 19 ms including their motions; the motions
+themselves (:func:`hands.data.motion.generate_motion`, ``rgb2hands`` regime) ~55 ms per frame dominate
 ``make_sets`` (tiny: 1.3 s, smoke: 15 s). Left/right keypoint-box IoU of the full test sets (4 x 80 frames, Fig.
 5.6): ``test_tzionas`` median 0.00 (0 % of the frames > 0: these four sequences never bring the hands close),
 ``test_rgb2hands`` median 0.26, 99 % > 0, 61 % > 0.2, 24 % > 0.4; 16 % / 29 % of the keypoints occluded.
@@ -403,9 +403,8 @@ def _forearm_layer(
     Each forearm runs from the wrist away from the middle-finger MCP for 2.5 palm lengths, half-width 0.42 palm
     lengths (in the image).
     """
-    yy, xx = np.mgrid[0:height, 0:width].astype(np.float64)
-    cover = np.zeros((height, width))
-    shade = np.zeros((height, width))
+    cover = np.zeros((height, width), np.float32)
+    shade = np.zeros((height, width), np.float32)
     for h in range(2):
         w, m = keypoints2d[h, 0], keypoints2d[h, 9]
         d = w - m
@@ -414,14 +413,20 @@ def _forearm_layer(
             continue
         d /= n
         length, radius = 2.5 * palm_px[h], 0.42 * palm_px[h]
+        ends = np.stack([w, w + length * d])
+        lo = np.clip(np.floor(ends.min(axis=0) - radius - 1), 0, [width, height]).astype(int)
+        hi = np.clip(np.ceil(ends.max(axis=0) + radius + 2), 0, [width, height]).astype(int)
+        if np.any(hi <= lo):
+            continue
+        yy, xx = np.mgrid[lo[1] : hi[1], lo[0] : hi[0]].astype(np.float32)  # the capsule's box only
         px, py = xx - w[0], yy - w[1]
         t = np.clip(px * d[0] + py * d[1], 0.0, length)
         dist = np.hypot(px - t * d[0], py - t * d[1])
         c = np.clip(radius + 0.5 - dist, 0.0, 1.0)
         s = np.sqrt(np.clip(1.0 - (dist / max(radius, 1e-6)) ** 2, 0.0, 1.0))
-        new = c > cover
-        shade = np.where(new, s, shade)
-        cover = np.maximum(cover, c)
+        box = (slice(lo[1], hi[1]), slice(lo[0], hi[0]))
+        shade[box] = np.where(c > cover[box], s, shade[box])
+        cover[box] = np.maximum(cover[box], c)
     return cover, shade
 
 
@@ -494,7 +499,7 @@ def finish_image(img: np.ndarray, rng: np.random.Generator, look: Look, cast: np
     """Camera stage: blur (``look.blur``), white-balance ``cast (3,)``, sensor noise -> ``(H, W, 3)`` uint8."""
     if look.blur:
         img = _blur3(img)
-    img = img * cast + look.noise * rng.standard_normal(img.shape, dtype=np.float32)
+    img = img * np.asarray(cast, np.float32) + np.float32(look.noise) * rng.standard_normal(img.shape, np.float32)
     return np.clip(np.rint(img * 255.0), 0, 255).astype(np.uint8)
 
 
@@ -548,7 +553,7 @@ def render_sequence(
     albedo = skin_albedo(assets, rng, look)
     light = _light(rng, look)
     cast = 1.0 + look.cast * rng.standard_normal(3)
-    bg = procedural_background(rng, px_h, px_w, look.background, look.skin_blobs).astype(np.float64)
+    bg = procedural_background(rng, px_h, px_w, look.background, look.skin_blobs)  # float32
     arm_albedo = albedo[:, assets.palm_side < 0.2].mean(axis=(0, 1))  # the back of the hand's colour
     for t in range(n):
         v, kp = motion.vertices[t], motion.keypoints[t]
@@ -558,8 +563,8 @@ def render_sequence(
         if look.forearm:
             palm_px = K[0, 0] * lab["palm"] / kp[:, 0, 2]
             cover, sh = _forearm_layer(lab["keypoints2d"], palm_px, px_h, px_w)
-            arm = arm_albedo * (light[2] + light[3] * (0.3 + 0.5 * sh))[..., None] * light[1]
-            img = img + cover[..., None] * (arm - img)
+            arm = (arm_albedo * light[1]).astype(np.float32) * (light[2] + light[3] * (0.3 + 0.5 * sh))[..., None]
+            img += cover[..., None] * (arm - img)
         fg, colour = shade_hands(maps, v, assets, albedo, light)
         img[fg] = colour
         out["rgb"][t] = finish_image(img, rng, look, cast)
