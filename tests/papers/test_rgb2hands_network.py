@@ -5,16 +5,27 @@ The frames are small real renders (a 4-frame motion, 32 x 32 px), painted with a
 
 from __future__ import annotations
 
+import lightning as L
 import numpy as np
 import pytest
 import torch
 
 from hands.data.motion import MotionConfig, default_camera, generate_motion
+from hands.errors import HandsError
 from hands.models.camera import project
 from hands.models.keypoints import palm_length
 from hands.models.two_hands import TwoHandModel
+from hands.papers.rgb2hands.batches import TrainBatches, flip_sample, sample_frame
 from hands.papers.rgb2hands.frames import FIT_KP, TwoHandFrames
-from hands.papers.rgb2hands.module import NetOutput, frame_heatmaps
+from hands.papers.rgb2hands.module import (
+    NetOutput,
+    Predictor,
+    RGB2HandsModule,
+    frame_heatmaps,
+    load_predictor,
+    loss_terms,
+    train_network,
+)
 from hands.papers.rgb2hands.network import RGB2HandsNet, UNet, render_heatmaps
 from hands.render.two_hands import dense_features, render_two_hands
 
@@ -102,6 +113,12 @@ def test_network_output_shapes_at_32px_and_end_to_end_gradient():
     assert out["dense"].shape == (2, 3, PX, PX)
     assert out["heat"].shape == (2, 12, PX, PX)
     assert out["intra"].shape == out["inter"].shape == (2, PX, PX)
+    assert float(out["dense"].detach().abs().max()) == 0.0 and torch.allclose(
+        out["seg_prob"], torch.tensor(1 / 3)
+    )  # zero heads
+    for unet in (net.seg, net.dense):
+        torch.nn.init.normal_(unet.head.weight, std=0.1)
+    out = net(torch.rand(2, 3, PX, PX))
     out["dense"].sum().backward()  # stage-2 loss reaches the stage-1 segmentation U-Net
     assert net.seg.head.weight.grad is not None and net.seg.head.weight.grad.abs().sum() > 0
 
@@ -148,3 +165,160 @@ def test_net_output_from_frames_is_the_ground_truth(frames):
     np.testing.assert_array_equal(both.inter[0], out.inter[2])
     with pytest.raises(ValueError, match="heat"):
         NetOutput(out.seg_prob, out.dense, out.heat[:, :6], out.intra, out.inter)
+
+
+# ---------------------------------------------------------------------------------------------- batches
+def test_flip_swaps_the_hands_and_twice_is_identity(frames):
+    i = 0
+    s = sample_frame(frames, i)
+    f = flip_sample(s)
+    ff = flip_sample(f)
+    for k in s:
+        if k == "keypoints2d":  # (W - 1) - ((W - 1) - x) rounds in float32
+            np.testing.assert_allclose(ff[k], s[k], atol=1e-5)
+        else:
+            np.testing.assert_array_equal(ff[k], s[k], err_msg=k)
+    w = PX
+    # segmentation mirrored with classes 1 <-> 2
+    assert (f["seg"] == 1).sum() == (s["seg"] == 2).sum() > 0 and (f["seg"] == 2).sum() == (s["seg"] == 1).sum() > 0
+    np.testing.assert_array_equal(f["seg"][:, ::-1] == 1, s["seg"] == 2)
+    np.testing.assert_array_equal(f["seg"][:, ::-1] == 0, s["seg"] == 0)
+    # the maps move with their pixels and keep their values (dense: shared indexing; depths: per own hand)
+    for k in ("dense", "intra", "inter", "rgb", "mask"):
+        np.testing.assert_array_equal(f[k][:, ::-1], s[k], err_msg=k)
+    # keypoints: mirrored x, the hands swap
+    np.testing.assert_allclose(f["keypoints2d"][0, :, 0], w - 1 - s["keypoints2d"][1, :, 0])
+    np.testing.assert_allclose(f["keypoints2d"][1, :, 1], s["keypoints2d"][0, :, 1])
+    np.testing.assert_array_equal(f["heat_sigma"], s["heat_sigma"][::-1])
+    # the heatmaps drawn from the flipped keypoints = the mirrored heatmaps with the channel groups swapped
+    h = frame_heatmaps(s["keypoints2d"][None], s["heat_sigma"][None], PX, PX)[0].numpy()
+    hf = frame_heatmaps(f["keypoints2d"][None], f["heat_sigma"][None], PX, PX)[0].numpy()
+    np.testing.assert_allclose(hf, np.concatenate([h[6:], h[:6]])[:, :, ::-1], atol=1e-6)
+    # the flipped right hand's segment (now class 1) still surrounds its wrist keypoint's heatmap peak region
+    wrist = f["keypoints2d"][0, 0]
+    assert hf[0, int(round(wrist[1])), int(round(wrist[0]))] > 0.3
+
+
+def test_batches_are_deterministic_mixed_and_consistent(frames):
+    other = frames.subset(np.array([1, 2]))
+    sets = {"train_synthetic": frames, "train_reallike": other}
+    stream = TrainBatches(sets, {"train_synthetic": 1.0, "train_reallike": 0.0}, batch_size=6, seed=3)
+    assert stream.names == ["train_synthetic"]
+    b = stream.batch(5)
+    assert b["rgb"].shape == (6, 3, PX, PX) and b["rgb"].dtype == torch.float32
+    assert 0.0 <= float(b["rgb"].min()) and float(b["rgb"].max()) <= 1.0
+    assert b["seg"].dtype == torch.int64 and b["seg"].shape == (6, PX, PX)
+    assert b["dense"].shape == (6, 3, PX, PX) and b["heat"].shape == (6, 12, PX, PX)
+    assert b["intra"].shape == b["inter"].shape == b["mask"].shape == (6, PX, PX) and b["mask"].dtype == torch.bool
+    again = TrainBatches(sets, {"train_synthetic": 1.0, "train_reallike": 0.0}, batch_size=6, seed=3).batch(5)
+    for k in b:
+        assert torch.equal(b[k], again[k]), k
+    assert not torch.equal(stream.batch(6)["rgb"], b["rgb"])
+    # labels follow the (possibly flipped) frame they came from
+    for j in range(6):
+        s = sample_frame(frames, int(b["index"][j]))
+        if bool(b["flipped"][j]):
+            s = flip_sample(s)
+        np.testing.assert_array_equal(b["seg"][j].numpy(), s["seg"])
+        np.testing.assert_array_equal(b["inter"][j].numpy(), s["inter"])
+    mixed = TrainBatches(sets, {"train_synthetic": 1.0, "train_reallike": 1.0}, batch_size=64, seed=0).batch(0)
+    counts = np.bincount(mixed["source"].numpy(), minlength=2)
+    assert counts.min() > 10  # both sets drawn
+    only_real = TrainBatches({"train_reallike": other}, None, batch_size=8).batch(0)
+    assert set(only_real["index"].tolist()) <= {0, 1}
+    with pytest.raises(ValueError, match="positive weight"):
+        TrainBatches(sets, {"train_synthetic": 0.0})
+
+
+# ---------------------------------------------------------------------------------------------- losses
+def _perfect(batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    onehot = torch.nn.functional.one_hot(batch["seg"], 3).permute(0, 3, 1, 2).float()
+    return {"seg_logits": 60.0 * onehot, "dense": batch["dense"].clone(), "heat": batch["heat"].clone(),
+            "intra": batch["intra"].clone(), "inter": batch["inter"].clone()}  # fmt: skip
+
+
+def test_losses_vanish_at_a_perfect_prediction_and_skip_masked_pixels(frames):
+    holes = frames.subset(np.arange(len(frames)))
+    hole = np.zeros((PX, PX), dtype=bool)
+    hole[:, : PX // 2] = True
+    holes.label_mask = holes.label_mask & ~hole
+    b = TrainBatches({"s": holes}, batch_size=4, seed=0).batch(0)
+    terms = loss_terms(_perfect(b), b)
+    for k, v in terms.items():
+        assert float(v) < 1e-10, k
+    # garbage on background pixels and in the label holes changes nothing but the (all-pixel) heatmap term
+    out = _perfect(b)
+    ignored = ((b["seg"] == 0) | ~b["mask"])[:, None]
+    assert bool(ignored.any()) and bool((~ignored).any())
+    out["dense"] = torch.where(ignored, torch.full_like(out["dense"], 7.0), out["dense"])
+    out["intra"] = torch.where(ignored[:, 0], torch.full_like(out["intra"], 5.0), out["intra"])
+    out["inter"] = torch.where(ignored[:, 0], torch.full_like(out["inter"], -3.0), out["inter"])
+    terms = loss_terms(out, b)
+    assert float(terms["dense"]) < 1e-10 and float(terms["intra"]) < 1e-10 and float(terms["inter"]) < 1e-10
+    # an error on a trusted hand pixel counts
+    out["intra"] = out["intra"] + 0.5 * (~ignored[:, 0]).float()
+    assert float(loss_terms(out, b)["intra"]) == pytest.approx(0.25, rel=1e-5)
+    # the heatmap term covers every pixel; the segmentation term every pixel too
+    out["heat"][:, :, 0, 0] += 1.0
+    assert float(loss_terms(out, b)["heat"]) == pytest.approx(1.0 / (PX * PX), rel=1e-3)
+
+
+# ---------------------------------------------------------------------------------------------- training
+def _trainer(steps: int) -> L.Trainer:
+    return L.Trainer(
+        max_steps=steps, logger=False, enable_checkpointing=False, enable_progress_bar=False,
+        enable_model_summary=False, accelerator="cpu", devices=1, log_every_n_steps=1,
+    )  # fmt: skip
+
+
+def _config(steps: int) -> dict:
+    return {"model": {"width": 4}, "train": {"steps": steps, "batch_size": 4, "warmup_steps": 2, "seed": 0}}
+
+
+def _total(module: RGB2HandsModule, batch: dict[str, torch.Tensor]) -> float:
+    with torch.no_grad():
+        return float(module.total_loss(loss_terms(module.net.eval()(batch["rgb"]), batch)))
+
+
+def test_training_lowers_the_loss_and_checkpoints_round_trip(frames, tmp_path):
+    torch.manual_seed(0)
+    steps = 30
+    sets = {"train_synthetic": frames}
+    fixed = TrainBatches(sets, batch_size=4, seed=99, augment=False).batch(0)
+    before = _total(RGB2HandsModule(_config(steps)), fixed)
+    pred = train_network(_config(steps), sets, _trainer(steps))
+    assert isinstance(pred, Predictor)
+    module = RGB2HandsModule(_config(steps))
+    module.net.load_state_dict(pred.net.state_dict())
+    after = _total(module, fixed)
+    assert after < 0.85 * before, (before, after)  # 4.68 -> 3.53 when written
+    out = pred(frames.rgb)
+    assert out.seg_prob.shape == (len(frames), 3, PX, PX) and out.heat.dtype == np.float32
+    assert not pred.net.training and not any(p.requires_grad for p in pred.net.parameters())
+    path = pred.save(tmp_path / "net.pt")
+    again = load_predictor(path)(frames.rgb)
+    for k in ("seg_prob", "dense", "heat", "intra", "inter"):
+        np.testing.assert_array_equal(getattr(again, k), getattr(out, k), err_msg=k)
+    split = NetOutput.concatenate([pred(frames.rgb[:1]), pred(frames.rgb[1:])])
+    np.testing.assert_allclose(split.heat, out.heat, atol=1e-5)
+    with pytest.raises(ValueError, match="max_steps"):
+        train_network(_config(steps), sets, _trainer(steps + 1))
+
+
+def test_bad_checkpoint_is_one_line_naming_the_file(tmp_path):
+    missing = tmp_path / "none.pt"
+    with pytest.raises(HandsError, match="none.pt: network checkpoint not found"):
+        load_predictor(missing)
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"not a checkpoint at all")
+    with pytest.raises(HandsError, match="junk.pt") as e:
+        load_predictor(junk)
+    assert "\n" not in str(e.value)
+    other = tmp_path / "other.pt"
+    torch.save({"format": "something else"}, other)
+    with pytest.raises(HandsError, match="other.pt"):
+        load_predictor(other)
+    wrong = tmp_path / "wrong.pt"
+    Predictor(RGB2HandsNet(4), {"width": 8}).save(wrong)  # the config does not match the weights
+    with pytest.raises(HandsError, match="wrong.pt"):
+        load_predictor(wrong)

@@ -6,13 +6,14 @@
 Config (a row config; missing keys take :data:`DEFAULTS`):
 
 * ``model.width`` (8): base width of each of the four U-Nets (:mod:`hands.papers.rgb2hands.network`).
-* ``model.w_seg`` (1.0), ``model.w_dense`` (1.0), ``model.w_heat`` (100.0), ``model.w_intra`` (1.0),
+* ``model.w_seg`` (1.0), ``model.w_dense`` (1.0), ``model.w_heat`` (500.0), ``model.w_intra`` (5.0),
   ``model.w_inter`` (1.0): loss weights. The thesis gives none; they are chosen so that the weighted terms have
-  comparable magnitude at initialisation on the synthetic data (a fresh network predicts ~0 for the regression
-  outputs, and uniform probabilities for the segmentation): ``L_seg = ln 3 ~ 1.1``; the dense features are in
-  ``[0, 1]`` (squared norm ~0.3-0.5 on hand pixels); intra / inter are in palm lengths (squared ~0.05-0.5); the
-  heatmaps are mostly 0, their per-pixel mean square is ``~ pi sigma^2 / (H W)`` per channel, ~1e-3-1e-2 at
-  32-128 px, hence the weight 100.
+  comparable magnitude (~1) at initialisation, where the zero-initialised heads predict 0 for every regression
+  output and uniform segmentation probabilities. Measured on rendered frames of three motions at 32, 64 and
+  128 px (the values barely depend on the size): ``L_seg = ln 3 = 1.10``; ``L_dense`` 0.75-0.83 (features in
+  ``[0, 1]``); ``L_heat`` 1.0e-3-1.7e-3 (the heatmaps are mostly 0: ``~ pi sigma^2 / (H W)`` per channel, and
+  ``sigma`` grows with the image), x 500 = 0.5-0.85; ``L_intra`` 0.14-0.24 palm lengths^2, x 5 = 0.7-1.2;
+  ``L_inter`` 0.03-2.1 (it depends on how far apart in depth the two hands are).
 * ``train.steps`` (2000), ``train.batch_size`` (8), ``train.lr`` (1e-3, Adam with beta1 = 0.9, beta2 = 0.999,
   5.4.2), ``train.warmup_steps`` (100), ``train.schedule`` (``"cosine"``: linear warm-up then half-cosine decay
   to 0 at ``train.steps``, :func:`hands.papers.modelloss.module.lr_factor`; or ``"constant"``),
@@ -27,22 +28,38 @@ squared error over the hand pixels with ``label_mask``. Logged as ``train/l_<ter
 
 from __future__ import annotations
 
+import copy
+import os
 from dataclasses import dataclass, fields
+from pathlib import Path
 from typing import Any
 
+import lightning as L
 import numpy as np
 import torch
 from torch import Tensor
 
+from hands.errors import HandsError
 from hands.papers.rgb2hands.frames import TwoHandFrames
-from hands.papers.rgb2hands.network import render_heatmaps
+from hands.papers.rgb2hands.network import RGB2HandsNet, frame_heatmaps
 
-__all__ = ["DEFAULTS", "TERMS", "NetOutput", "frame_heatmaps"]
+__all__ = [
+    "DEFAULTS",
+    "TERMS",
+    "NetOutput",
+    "Predictor",
+    "RGB2HandsModule",
+    "frame_heatmaps",
+    "load_predictor",
+    "loss_terms",
+    "resolve_config",
+    "train_network",
+]
 
 #: loss terms in logging order
 TERMS = ("seg", "dense", "heat", "intra", "inter")
 DEFAULTS: dict[str, dict[str, Any]] = {
-    "model": {"width": 8, "w_seg": 1.0, "w_dense": 1.0, "w_heat": 100.0, "w_intra": 1.0, "w_inter": 1.0},
+    "model": {"width": 8, "w_seg": 1.0, "w_dense": 1.0, "w_heat": 500.0, "w_intra": 5.0, "w_inter": 1.0},
     "train": {
         "steps": 2000,
         "batch_size": 8,
@@ -54,18 +71,8 @@ DEFAULTS: dict[str, dict[str, Any]] = {
         "augment": True,
     },
 }
-MIN_HEAT_SIGMA_PX = 0.5  # heat_sigma is clamped to this (a hand box of < 7 px would give a sub-pixel Gaussian)
 CHECKPOINT_FORMAT = "hands.rgb2hands.net/1"
-
-
-def frame_heatmaps(
-    keypoints2d: np.ndarray | Tensor, heat_sigma: np.ndarray | Tensor, height: int, width: int
-) -> Tensor:
-    """Ground-truth heatmaps of frames: :func:`~hands.papers.rgb2hands.network.render_heatmaps` with
-    ``heat_sigma`` clamped to :data:`MIN_HEAT_SIGMA_PX`. ``(B, 2, 21, 2)`` px, ``(B, 2)`` px -> ``(B, 12, H, W)``
-    float32 tensor."""
-    sigma = torch.as_tensor(np.asarray(heat_sigma, dtype=np.float32)).clamp_min(MIN_HEAT_SIGMA_PX)
-    return render_heatmaps(torch.as_tensor(np.asarray(keypoints2d, dtype=np.float32)), sigma, height, width)
+SCHEDULES = ("cosine", "constant")
 
 
 @dataclass
@@ -132,3 +139,215 @@ class NetOutput:
         if not parts:
             raise ValueError("NetOutput.concatenate: no parts")
         return NetOutput(**{f.name: np.concatenate([getattr(p, f.name) for p in parts]) for f in fields(NetOutput)})
+
+
+# ---------------------------------------------------------------------------------------------- config, losses
+def resolve_config(config: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    """The ``model`` and ``train`` sections of ``config`` over :data:`DEFAULTS` (a deep copy).
+
+    Raises:
+        ValueError: a width < 1, a negative loss weight, or an unknown schedule.
+    """
+    out = {}
+    for sec in ("model", "train"):
+        out[sec] = {**copy.deepcopy(DEFAULTS[sec]), **copy.deepcopy(dict(config.get(sec, {}) or {}))}
+    m, t = out["model"], out["train"]
+    if int(m["width"]) < 1:
+        raise ValueError(f"model.width must be >= 1, got {m['width']}")
+    for k in TERMS:
+        if not float(m[f"w_{k}"]) >= 0:
+            raise ValueError(f"model.w_{k} must be >= 0, got {m[f'w_{k}']}")
+    if t["schedule"] not in SCHEDULES:
+        raise ValueError(f"train.schedule must be one of {SCHEDULES}, got {t['schedule']!r}")
+    if int(t["steps"]) < 1:
+        raise ValueError(f"train.steps must be >= 1, got {t['steps']}")
+    return out
+
+
+def loss_terms(out: dict[str, Tensor], batch: dict[str, Tensor]) -> dict[str, Tensor]:
+    """The unweighted loss terms of 5.4.2 (module docstring) on one batch.
+
+    Args:
+        out: :meth:`RGB2HandsNet.forward` outputs (``seg_logits``, ``dense``, ``heat``, ``intra``, ``inter``).
+        batch: a :mod:`~hands.papers.rgb2hands.batches` batch (``seg``, ``dense``, ``heat``, ``intra``,
+            ``inter``, ``mask``).
+
+    Returns:
+        dict ``term -> scalar`` for every name of :data:`TERMS`.
+    """
+    hand = ((batch["seg"] > 0) & batch["mask"].bool()).to(out["dense"].dtype)  # (B, H, W)
+    n = hand.sum().clamp_min(1.0)
+    return {
+        "seg": torch.nn.functional.cross_entropy(out["seg_logits"], batch["seg"].long()),
+        "dense": (((out["dense"] - batch["dense"]) ** 2).sum(1) * hand).sum() / n,
+        "heat": ((out["heat"] - batch["heat"]) ** 2).mean(),
+        "intra": (((out["intra"] - batch["intra"]) ** 2) * hand).sum() / n,
+        "inter": (((out["inter"] - batch["inter"]) ** 2) * hand).sum() / n,
+    }
+
+
+def lr_factor(step: int, steps: int, warmup: int, schedule: str = "cosine") -> float:
+    """Learning-rate multiplier: the chapter-4 schedule, :func:`hands.papers.modelloss.module.lr_factor`."""
+    from hands.papers.modelloss.module import lr_factor as _lr_factor
+
+    return _lr_factor(step, steps, warmup, schedule)
+
+
+# ---------------------------------------------------------------------------------------------- Lightning
+class RGB2HandsModule(L.LightningModule):
+    """The network of 5.4 and its weighted losses, trained with Adam (module docstring).
+
+    Args:
+        config: row config (sections ``model``, ``train``; missing keys take :data:`DEFAULTS`).
+    """
+
+    def __init__(self, config: dict[str, Any]) -> None:
+        super().__init__()
+        self.config = resolve_config(config)
+        m, t = self.config["model"], self.config["train"]
+        self.net = RGB2HandsNet(int(m["width"]))
+        self.weights = {k: float(m[f"w_{k}"]) for k in TERMS}
+        self.lr = float(t["lr"])
+        self.steps, self.warmup, self.schedule = int(t["steps"]), int(t["warmup_steps"]), str(t["schedule"])
+
+    def forward(self, rgb: Tensor) -> dict[str, Tensor]:
+        """``(B, 3, H, W)`` float in ``[0, 1]`` -> the :class:`RGB2HandsNet` outputs."""
+        return self.net(rgb)
+
+    def total_loss(self, terms: dict[str, Tensor]) -> Tensor:
+        """``sum_k w_k L_k`` over the terms."""
+        return sum(self.weights[k] * v for k, v in terms.items())  # type: ignore[return-value]
+
+    def training_step(self, batch: dict[str, Tensor], batch_idx: int) -> Tensor:
+        """One step: log ``train/l_<term>`` (unweighted), ``train/loss`` (weighted sum); return the loss.
+
+        Raises:
+            FloatingPointError: if the total loss is not finite (names the terms' values).
+        """
+        terms = loss_terms(self(batch["rgb"]), batch)
+        loss = self.total_loss(terms)
+        if not torch.isfinite(loss):
+            values = ", ".join(f"l_{k}={v.item():.4g}" for k, v in terms.items())
+            raise FloatingPointError(f"rgb2hands: non-finite training loss at step {self.global_step}: {values}")
+        bsz = int(batch["rgb"].shape[0])
+        for k, v in terms.items():
+            self.log(f"train/l_{k}", v.detach(), batch_size=bsz)
+        self.log("train/loss", loss.detach(), batch_size=bsz, prog_bar=True)
+        return loss
+
+    def configure_optimizers(self) -> dict[str, Any]:
+        """Adam, ``train.lr``, betas (0.9, 0.999) (5.4.2), scaled per step by :func:`lr_factor`."""
+        opt = torch.optim.Adam(self.net.parameters(), lr=self.lr, betas=(0.9, 0.999))
+        steps, warmup, schedule = self.steps, self.warmup, self.schedule
+        sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda step: lr_factor(step, steps, warmup, schedule))
+        return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "step", "frequency": 1}}
+
+
+# ---------------------------------------------------------------------------------------------- inference
+class Predictor:
+    """The trained network for inference: evaluation mode, no gradient, batched.
+
+    Args:
+        net: the network (its weights are used as they are; it is put in evaluation mode).
+        model_config: the ``model`` section it was built from (stored in checkpoints).
+        batch_size: frames per forward pass.
+    """
+
+    def __init__(self, net: RGB2HandsNet, model_config: dict[str, Any], batch_size: int = 16) -> None:
+        self.net = net.eval()
+        for p in self.net.parameters():
+            p.requires_grad_(False)
+        self.model_config = copy.deepcopy(dict(model_config))
+        self.batch_size = int(batch_size)
+
+    def __call__(self, rgb: np.ndarray) -> NetOutput:
+        """Predict the outputs of 5.4.1.
+
+        Args:
+            rgb: ``(B, H, W, 3)`` uint8 images; ``H, W`` multiples of 16, at least 32.
+
+        Returns:
+            :class:`NetOutput` of ``B`` frames.
+        """
+        rgb = np.asarray(rgb)
+        if rgb.dtype != np.uint8 or rgb.ndim != 4 or rgb.shape[-1] != 3:
+            raise ValueError(f"Predictor: rgb must be (B, H, W, 3) uint8, got {rgb.shape} {rgb.dtype}")
+        parts = []
+        device = next(self.net.parameters()).device
+        with torch.inference_mode():
+            for a in range(0, len(rgb), self.batch_size):
+                x = torch.from_numpy(np.moveaxis(rgb[a : a + self.batch_size], -1, 1).astype(np.float32) / 255.0)
+                out = self.net(x.to(device))
+                parts.append(
+                    NetOutput(
+                        **{k: out[k].float().cpu().numpy() for k in ("seg_prob", "dense", "heat", "intra", "inter")}
+                    )
+                )
+        if not parts:
+            h, w = rgb.shape[1:3]
+            z = np.zeros
+            return NetOutput(z((0, 3, h, w)), z((0, 3, h, w)), z((0, 12, h, w)), z((0, h, w)), z((0, h, w)))
+        return NetOutput.concatenate(parts)
+
+    def save(self, path: str | Path) -> Path:
+        """Write a torch checkpoint (format tag, ``model`` config, state dict), atomically; returns the path."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(path.name + f".tmp{os.getpid()}")
+        state = {k: v.detach().cpu() for k, v in self.net.state_dict().items()}
+        torch.save({"format": CHECKPOINT_FORMAT, "model": self.model_config, "state_dict": state}, tmp)
+        os.replace(tmp, path)
+        return path
+
+
+def load_predictor(path: str | Path, batch_size: int = 16) -> Predictor:
+    """Load a checkpoint written by :meth:`Predictor.save`.
+
+    Raises:
+        HandsError: a missing, unreadable or malformed checkpoint (one line naming the file).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise HandsError(f"{path}: network checkpoint not found")
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+        if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT:
+            raise ValueError(f"not a {CHECKPOINT_FORMAT} checkpoint")
+        model_config = resolve_config({"model": ckpt["model"]})["model"]
+        net = RGB2HandsNet(int(model_config["width"]))
+        net.load_state_dict(ckpt["state_dict"], strict=True)
+    except Exception as e:  # noqa: BLE001 - any failure to read it is the same user error
+        why = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise HandsError(f"{path}: not a readable rgb2hands network checkpoint ({why[:200]})") from None
+    return Predictor(net, model_config, batch_size)
+
+
+def train_network(config: dict[str, Any], train_sets: dict[str, TwoHandFrames], trainer: Any) -> Predictor:
+    """Train the network of 5.4 on mixed, augmented batches of ``train_sets`` (module docstring).
+
+    Args:
+        config: row config (``model``, ``train``; see the module docstring).
+        train_sets: named frame sets (``train_synthetic``, ``train_reallike``), mixed by ``train.mix``.
+        trainer: a ``lightning.Trainer`` made by the caller with ``max_steps = train.steps`` (e.g.
+            ``context.trainer(max_steps=steps)``); it runs ``trainer.fit`` once.
+
+    Returns:
+        the trained :class:`Predictor` (on the CPU).
+
+    Raises:
+        ValueError: the trainer's ``max_steps`` is not ``train.steps``, or no training set has a positive weight.
+    """
+    from hands.papers.rgb2hands.batches import TrainBatches
+
+    module = RGB2HandsModule(config)
+    t = module.config["train"]
+    if int(getattr(trainer, "max_steps", -1)) != int(t["steps"]):
+        raise ValueError(
+            f"train_network: the trainer must stop after train.steps = {t['steps']} steps "
+            f"(make it with max_steps={t['steps']}), it has max_steps={getattr(trainer, 'max_steps', None)}"
+        )
+    stream = TrainBatches(train_sets, t["mix"], int(t["batch_size"]), int(t["seed"]), bool(t["augment"]))
+    loader = torch.utils.data.DataLoader(stream, batch_size=None, num_workers=0)
+    trainer.fit(module, train_dataloaders=loader)
+    net = module.net.cpu()
+    return Predictor(net, module.config["model"])

@@ -9,7 +9,9 @@ al., 2016); only the final ``1x1`` output convolution has no norm (a regression 
 * encoder level 0: two conv layers at ``h x w``; down layer ``i = 1..4``: a stride-2 conv (``h/2^i``) + one conv;
 * decoder up layer ``i = 4..1``: nearest-neighbour x2 up-sampling, conv, concatenation with the encoder features
   of the same resolution (skip connection), conv;
-* head: ``1x1`` conv to the output channels.
+* head: ``1x1`` conv to the output channels, initialised to 0, so that a fresh network predicts 0 for every
+  regression output and uniform segmentation probabilities (the loss weights are set against these values, see
+  :mod:`hands.papers.rgb2hands.module`); Adam moves the head at its usual rate from the first step.
 
 **Two stages** (:class:`RGB2HandsNet`, 5.4.1): stage 1 is a segmentation U-Net on the RGB image giving 3 logits
 per pixel in class order {0 background, 1 left, 2 right} (= :data:`hands.render.two_hands.SEG_*`, as
@@ -24,22 +26,28 @@ is ``[0, 1]`` and is centred to ``[-0.5, 0.5]`` inside the network.
 ``sigma_h`` the hand's ``heat_sigma`` (``0.07 x`` the longer edge of its tight box, 5.4.1), i.e. a Gaussian of
 value 1 at the keypoint (so the peak pixel is 1 when the keypoint lies on a pixel centre, slightly less between
 centres); drawn for every keypoint, occluded or not, and also when it lies outside the image (then only its tail
-is visible). Pixel centres at integer coordinates.
+is visible). Pixel centres at integer coordinates. :func:`frame_heatmaps` (what the losses and
+:meth:`~hands.papers.rgb2hands.module.NetOutput.from_frames` use) clamps ``sigma_h`` to at least
+:data:`MIN_HEAT_SIGMA_PX`.
 """
 
 from __future__ import annotations
 
+from typing import Any
+
+import numpy as np
 import torch
 from torch import Tensor, nn
 
 from hands.papers.rgb2hands.frames import FIT_KP, N_HEATMAPS
 
-__all__ = ["N_DOWN", "RGB2HandsNet", "UNet", "render_heatmaps"]
+__all__ = ["MIN_HEAT_SIGMA_PX", "N_DOWN", "RGB2HandsNet", "UNet", "frame_heatmaps", "render_heatmaps"]
 
 N_DOWN = 4  # down-sampling layers per U-Net (bottleneck h/16 x w/16)
 N_SEG = 3
 N_DENSE = 3
 N_DEPTH = 2
+MIN_HEAT_SIGMA_PX = 0.5  # frame_heatmaps clamps heat_sigma to this (a < 7 px hand box gives a sub-pixel Gaussian)
 
 
 def _layer(c_in: int, c_out: int, stride: int = 1) -> nn.Sequential:
@@ -72,6 +80,8 @@ class UNet(nn.Module):
         self.up = nn.ModuleList(_layer(ch[i], ch[i - 1]) for i in range(N_DOWN, 0, -1))
         self.fuse = nn.ModuleList(_layer(2 * ch[i - 1], ch[i - 1]) for i in range(N_DOWN, 0, -1))
         self.head = nn.Conv2d(ch[0], c_out, 1)
+        nn.init.zeros_(self.head.weight)  # a fresh U-Net predicts 0 (uniform probabilities for logits)
+        nn.init.zeros_(self.head.bias)
 
     def forward(self, x: Tensor, return_bottleneck: bool = False) -> Tensor | tuple[Tensor, Tensor]:
         """``(B, c_in, H, W) -> (B, c_out, H, W)``; ``H, W`` multiples of 16, at least 32.
@@ -174,3 +184,20 @@ def render_heatmaps(keypoints2d: Tensor, heat_sigma: Tensor, height: int, width:
     gu = torch.exp(-((u - kp[..., 0:1]) ** 2) / (2 * s[..., None] ** 2))  # (B, 12, W)
     gv = torch.exp(-((v - kp[..., 1:2]) ** 2) / (2 * s[..., None] ** 2))  # (B, 12, H)
     return gv[..., :, None] * gu[..., None, :]
+
+
+def frame_heatmaps(keypoints2d: Any, heat_sigma: Any, height: int, width: int) -> Tensor:
+    """The ground-truth heatmaps of frames (:class:`~hands.papers.rgb2hands.frames.TwoHandFrames` fields):
+    :func:`render_heatmaps` with ``heat_sigma`` clamped to at least :data:`MIN_HEAT_SIGMA_PX`.
+
+    Args:
+        keypoints2d: ``(B, 2, 21, 2)`` pixels (numpy or torch).
+        heat_sigma: ``(B, 2)`` pixels.
+        height, width: image size, pixels.
+
+    Returns:
+        ``(B, 12, height, width)`` float32 tensor.
+    """
+    kp = torch.as_tensor(np.asarray(keypoints2d, dtype=np.float32))
+    sigma = torch.as_tensor(np.asarray(heat_sigma, dtype=np.float32)).clamp_min(MIN_HEAT_SIGMA_PX)
+    return render_heatmaps(kp, sigma, height, width)
