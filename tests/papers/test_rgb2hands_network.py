@@ -26,7 +26,7 @@ from hands.papers.rgb2hands.module import (
     loss_terms,
     train_network,
 )
-from hands.papers.rgb2hands.network import RGB2HandsNet, UNet, render_heatmaps
+from hands.papers.rgb2hands.network import SEG_PRIOR, RGB2HandsNet, UNet, render_heatmaps
 from hands.render.two_hands import dense_features, render_two_hands
 
 PX = 32
@@ -113,9 +113,11 @@ def test_network_output_shapes_at_32px_and_end_to_end_gradient():
     assert out["dense"].shape == (2, 3, PX, PX)
     assert out["heat"].shape == (2, 12, PX, PX)
     assert out["intra"].shape == out["inter"].shape == (2, PX, PX)
-    assert float(out["dense"].detach().abs().max()) == 0.0 and torch.allclose(
-        out["seg_prob"], torch.tensor(1 / 3)
-    )  # zero heads
+    # a fresh network predicts the head biases for every pixel: the class prior, dense 0.5, zero heat / depths
+    prior = torch.tensor(SEG_PRIOR)[None, :, None, None].expand(2, 3, PX, PX)
+    assert torch.allclose(out["seg_prob"].detach(), prior, atol=1e-6)
+    assert torch.all(out["dense"].detach() == 0.5) and torch.all(out["heat"].detach() == 0.0)
+    assert torch.all(out["intra"].detach() == 0.0) and torch.all(out["inter"].detach() == 0.0)
     for unet in (net.seg, net.dense):
         torch.nn.init.normal_(unet.head.weight, std=0.1)
     out = net(torch.rand(2, 3, PX, PX))

@@ -6,14 +6,14 @@
 Config (a row config; missing keys take :data:`DEFAULTS`):
 
 * ``model.width`` (8): base width of each of the four U-Nets (:mod:`hands.papers.rgb2hands.network`).
-* ``model.w_seg`` (1.0), ``model.w_dense`` (1.0), ``model.w_heat`` (500.0), ``model.w_intra`` (5.0),
-  ``model.w_inter`` (1.0): loss weights. The thesis gives none; they are chosen so that the weighted terms have
-  comparable magnitude (~1) at initialisation, where the zero-initialised heads predict 0 for every regression
-  output and uniform segmentation probabilities. Measured on rendered frames of three motions at 32, 64 and
-  128 px (the values barely depend on the size): ``L_seg = ln 3 = 1.10``; ``L_dense`` 0.75-0.83 (features in
-  ``[0, 1]``); ``L_heat`` 1.0e-3-1.7e-3 (the heatmaps are mostly 0: ``~ pi sigma^2 / (H W)`` per channel, and
-  ``sigma`` grows with the image), x 500 = 0.5-0.85; ``L_intra`` 0.14-0.24 palm lengths^2, x 5 = 0.7-1.2;
-  ``L_inter`` 0.03-2.1 (it depends on how far apart in depth the two hands are).
+* ``model.w_seg`` (1.0), ``model.w_dense`` (2.0), ``model.w_heat`` (250.0), ``model.w_intra`` (2.0),
+  ``model.w_inter`` (0.5): loss weights. The thesis gives none; they are chosen so that the weighted terms have
+  comparable magnitude (0.25-0.45) at initialisation, where each head predicts its bias
+  (:mod:`hands.papers.rgb2hands.network`: the segmentation prior, dense 0.5, heatmaps and depths 0). Measured on
+  16 rendered frames of four motions at 32, 64 and 128 px (the values barely depend on the size): ``L_seg``
+  0.25; ``L_dense`` 0.12-0.13 (features in ``[0, 1]``); ``L_heat`` 1.2e-3 (the heatmaps are mostly 0: ``~ pi
+  sigma^2 / (H W)`` per channel, and ``sigma`` grows with the image); ``L_intra`` 0.14 palm lengths^2;
+  ``L_inter`` 0.87 (0.03-2.1 for single motions: it depends on how far apart in depth the two hands are).
 * ``train.steps`` (2000), ``train.batch_size`` (8), ``train.lr`` (1e-3, Adam with beta1 = 0.9, beta2 = 0.999,
   5.4.2), ``train.warmup_steps`` (100), ``train.schedule`` (``"cosine"``: linear warm-up then half-cosine decay
   to 0 at ``train.steps``, :func:`hands.papers.modelloss.module.lr_factor`; or ``"constant"``),
@@ -59,7 +59,7 @@ __all__ = [
 #: loss terms in logging order
 TERMS = ("seg", "dense", "heat", "intra", "inter")
 DEFAULTS: dict[str, dict[str, Any]] = {
-    "model": {"width": 8, "w_seg": 1.0, "w_dense": 1.0, "w_heat": 500.0, "w_intra": 5.0, "w_inter": 1.0},
+    "model": {"width": 8, "w_seg": 1.0, "w_dense": 2.0, "w_heat": 250.0, "w_intra": 2.0, "w_inter": 0.5},
     "train": {
         "steps": 2000,
         "batch_size": 8,

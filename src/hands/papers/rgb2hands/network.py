@@ -9,9 +9,12 @@ al., 2016); only the final ``1x1`` output convolution has no norm (a regression 
 * encoder level 0: two conv layers at ``h x w``; down layer ``i = 1..4``: a stride-2 conv (``h/2^i``) + one conv;
 * decoder up layer ``i = 4..1``: nearest-neighbour x2 up-sampling, conv, concatenation with the encoder features
   of the same resolution (skip connection), conv;
-* head: ``1x1`` conv to the output channels, initialised to 0, so that a fresh network predicts 0 for every
-  regression output and uniform segmentation probabilities (the loss weights are set against these values, see
-  :mod:`hands.papers.rgb2hands.module`); Adam moves the head at its usual rate from the first step.
+* head: ``1x1`` conv to the output channels with zero weights, so that a fresh network predicts its biases for
+  every image: 0 for the heatmaps and the depths, 0.5 (the centre of the feature range) for the dense features,
+  and the segmentation prior :data:`SEG_PRIOR` (7 % hand pixels, as in the rendered frames at the default camera)
+  for the segmentation logits. A zero-initialised segmentation bias (uniform probabilities) costs several hundred
+  Adam steps at lr 1e-3 just to learn the class frequencies, which matters for the short CPU budgets here. The
+  loss weights are set against these initial predictions (:mod:`hands.papers.rgb2hands.module`).
 
 **Two stages** (:class:`RGB2HandsNet`, 5.4.1): stage 1 is a segmentation U-Net on the RGB image giving 3 logits
 per pixel in class order {0 background, 1 left, 2 right} (= :data:`hands.render.two_hands.SEG_*`, as
@@ -41,12 +44,14 @@ from torch import Tensor, nn
 
 from hands.papers.rgb2hands.frames import FIT_KP, N_HEATMAPS
 
-__all__ = ["MIN_HEAT_SIGMA_PX", "N_DOWN", "RGB2HandsNet", "UNet", "frame_heatmaps", "render_heatmaps"]
+__all__ = ["MIN_HEAT_SIGMA_PX", "N_DOWN", "SEG_PRIOR", "RGB2HandsNet", "UNet", "frame_heatmaps", "render_heatmaps"]
 
 N_DOWN = 4  # down-sampling layers per U-Net (bottleneck h/16 x w/16)
 N_SEG = 3
 N_DENSE = 3
 N_DEPTH = 2
+SEG_PRIOR = (0.93, 0.035, 0.035)  # initial class probabilities {bg, left, right}
+DENSE_INIT = 0.5  # initial dense feature prediction
 MIN_HEAT_SIGMA_PX = 0.5  # frame_heatmaps clamps heat_sigma to this (a < 7 px hand box gives a sub-pixel Gaussian)
 
 
@@ -80,7 +85,7 @@ class UNet(nn.Module):
         self.up = nn.ModuleList(_layer(ch[i], ch[i - 1]) for i in range(N_DOWN, 0, -1))
         self.fuse = nn.ModuleList(_layer(2 * ch[i - 1], ch[i - 1]) for i in range(N_DOWN, 0, -1))
         self.head = nn.Conv2d(ch[0], c_out, 1)
-        nn.init.zeros_(self.head.weight)  # a fresh U-Net predicts 0 (uniform probabilities for logits)
+        nn.init.zeros_(self.head.weight)  # a fresh U-Net predicts its bias (set by RGB2HandsNet)
         nn.init.zeros_(self.head.bias)
 
     def forward(self, x: Tensor, return_bottleneck: bool = False) -> Tensor | tuple[Tensor, Tensor]:
@@ -119,6 +124,9 @@ class RGB2HandsNet(nn.Module):
         self.dense = UNet(3 + N_SEG, N_DENSE, width)
         self.heat = UNet(3 + N_SEG, N_HEATMAPS, width)
         self.depth = UNet(3 + N_SEG, N_DEPTH, width)
+        with torch.no_grad():
+            self.seg.head.bias.copy_(torch.log(torch.tensor(SEG_PRIOR)))
+            self.dense.head.bias.fill_(DENSE_INIT)
 
     def forward(self, rgb: Tensor) -> dict[str, Tensor]:
         """Predict every output of 5.4.1.
