@@ -148,7 +148,7 @@ def quality(out, frames) -> dict[str, float]:
     return res
 
 
-def learn(steps: int, px: int, width: int, every: int, n_seq: int, batch: int) -> None:
+def learn(steps: int, px: int, width: int, every: int, n_seq: int, batch: int, per_seq: int = 20) -> None:
     """Train for ``steps`` steps (one thread) and print the held-out quality every ``every`` steps."""
     from hands.papers.rgb2hands.batches import TrainBatches
     from hands.papers.rgb2hands.frames import TwoHandFrames
@@ -156,7 +156,7 @@ def learn(steps: int, px: int, width: int, every: int, n_seq: int, batch: int) -
     torch.set_num_threads(1)
     torch.manual_seed(0)
     t0 = time.perf_counter()
-    train = TwoHandFrames.concatenate([render_frames(s, 20, px) for s in range(n_seq)])
+    train = TwoHandFrames.concatenate([render_frames(s, per_seq, px, stride=60 // per_seq) for s in range(n_seq)])
     test = TwoHandFrames.concatenate([render_frames(100 + s, 10, px) for s in range(2)])
     print(f"data: {len(train)} training / {len(test)} test frames at {px} px in {time.perf_counter() - t0:.0f} s")
     config = {"model": {"width": width}, "train": {"steps": steps, "batch_size": batch, "warmup_steps": 50}}
@@ -192,9 +192,10 @@ def main() -> None:
     ap.add_argument("--every", type=int, default=100)
     ap.add_argument("--train-seqs", type=int, default=6)
     ap.add_argument("--batch", type=int, default=8)
+    ap.add_argument("--frames-per-seq", type=int, default=20, help="training frames per motion (of 60)")
     args = ap.parse_args()
     if args.learn:
-        learn(args.learn, args.sizes[0], args.widths[0], args.every, args.train_seqs, args.batch)
+        learn(args.learn, args.sizes[0], args.widths[0], args.every, args.train_seqs, args.batch, args.frames_per_seq)
         return
     rows = []
     for px in args.sizes:

@@ -18,7 +18,9 @@ Config (a row config; missing keys take :data:`DEFAULTS`):
   5.4.2), ``train.warmup_steps`` (100), ``train.schedule`` (``"cosine"``: linear warm-up then half-cosine decay
   to 0 at ``train.steps``, :func:`hands.papers.modelloss.module.lr_factor`; or ``"constant"``),
   ``train.seed`` (0, the batch stream), ``train.mix`` (``{"train_synthetic": 1.0, "train_reallike": 1.0}``: the
-  mixing weights of the training sets, see :mod:`hands.papers.rgb2hands.batches`), ``train.augment`` (True).
+  mixing weights of the training sets, see :mod:`hands.papers.rgb2hands.batches`; it merges with the default key
+  by key, a set of ``train_sets`` that ``mix`` does not name has weight 0), ``train.augment`` (True),
+  ``train.augmentation`` (``{}``: overrides of :data:`hands.papers.rgb2hands.batches.DEFAULT_AUGMENTATION`).
 
 Losses (5.4.2; per batch, :func:`loss_terms`): ``seg`` = softmax cross-entropy over all pixels; ``dense`` = mean
 over the pixels of a hand in the ground-truth segmentation with ``label_mask`` of the squared L2 distance of the
@@ -69,6 +71,7 @@ DEFAULTS: dict[str, dict[str, Any]] = {
         "seed": 0,
         "mix": {"train_synthetic": 1.0, "train_reallike": 1.0},
         "augment": True,
+        "augmentation": {},
     },
 }
 CHECKPOINT_FORMAT = "hands.rgb2hands.net/1"
@@ -145,12 +148,22 @@ class NetOutput:
 def resolve_config(config: dict[str, Any]) -> dict[str, dict[str, Any]]:
     """The ``model`` and ``train`` sections of ``config`` over :data:`DEFAULTS` (a deep copy).
 
+    ``train.mix`` and ``train.augmentation`` merge with their defaults key by key, so that
+    ``{"train": {"mix": {"train_reallike": 0}}}`` is the "w.o. real-like" row (synthetic keeps weight 1).
+
+    >>> resolve_config({"train": {"mix": {"train_reallike": 0}}})["train"]["mix"]
+    {'train_synthetic': 1.0, 'train_reallike': 0}
+
     Raises:
         ValueError: a width < 1, a negative loss weight, or an unknown schedule.
     """
     out = {}
     for sec in ("model", "train"):
-        out[sec] = {**copy.deepcopy(DEFAULTS[sec]), **copy.deepcopy(dict(config.get(sec, {}) or {}))}
+        given = copy.deepcopy(dict(config.get(sec, {}) or {}))
+        merged = copy.deepcopy(DEFAULTS[sec])
+        for k, v in given.items():  # dict-valued keys (mix, augmentation) merge one level deep
+            merged[k] = {**merged[k], **v} if isinstance(merged.get(k), dict) and isinstance(v, dict) else v
+        out[sec] = merged
     m, t = out["model"], out["train"]
     if int(m["width"]) < 1:
         raise ValueError(f"model.width must be >= 1, got {m['width']}")
@@ -248,7 +261,8 @@ class Predictor:
     """The trained network for inference: evaluation mode, no gradient, batched.
 
     Args:
-        net: the network (its weights are used as they are; it is put in evaluation mode).
+        net: the network (its weights are used as they are; it is put in evaluation mode and its parameters stop
+            requiring gradients).
         model_config: the ``model`` section it was built from (stored in checkpoints).
         batch_size: frames per forward pass.
     """
@@ -346,7 +360,9 @@ def train_network(config: dict[str, Any], train_sets: dict[str, TwoHandFrames], 
             f"train_network: the trainer must stop after train.steps = {t['steps']} steps "
             f"(make it with max_steps={t['steps']}), it has max_steps={getattr(trainer, 'max_steps', None)}"
         )
-    stream = TrainBatches(train_sets, t["mix"], int(t["batch_size"]), int(t["seed"]), bool(t["augment"]))
+    stream = TrainBatches(
+        train_sets, t["mix"], int(t["batch_size"]), int(t["seed"]), bool(t["augment"]), t["augmentation"]
+    )
     loader = torch.utils.data.DataLoader(stream, batch_size=None, num_workers=0)
     trainer.fit(module, train_dataloaders=loader)
     net = module.net.cpu()
