@@ -1,0 +1,623 @@
+"""The fitting energy of thesis 5.3 (Eq. 5.2-5.12) as weighted residual vectors for the batched LM.
+
+Two parts:
+
+* **Observation preprocessing** (:func:`prepare_observations`, once per frame, vectorised): from the five network
+  maps (segmentation probabilities, dense matching, 12 heatmaps, intra-hand relative depth, inter-hand distance,
+  normalised as in :mod:`hands.papers.rgb2hands.frames`) build the segmentation ``S = argmax`` (5.4.1), the dense
+  matching map ``psi`` (Eq. 5.14-5.16), the per-hand occlusion-aware silhouette distance fields (5.5, Fig. 5.3),
+  the 2-D keypoints ``Q_key`` (Eq. 5.18-5.19), the metric intra-hand depth ``Q_intra = alpha D_intra`` at ``psi``
+  (Eq. 5.7) and ``q_inter`` from the median ensemble with the same-sign rule (Eq. 5.17).
+* **Terms** (:class:`TermWeights`, A.5 exactly), each a function returning ``sqrt(lambda) x residual`` so that the
+  LM minimises ``sum lambda r^2``: :func:`phi_dense` (5.4), :func:`phi_sil` (5.5), :func:`phi_key` (5.6),
+  :func:`phi_intra` (5.7), :func:`phi_inter` (5.8), :func:`omega_0` (5.10), :func:`omega_overlap` (5.11),
+  :func:`omega_scale` (5.12).
+
+Parameters ``nu`` per frame (:data:`N_HAND` = 61 per hand, left then right, :func:`split_params`):
+``betas (10) | articulation (45, axis-angle, rad) | global rotation (3, axis-angle, rad) | translation (3, m)``.
+
+Units. Image terms are in pixels of a *reference image* of :data:`REFERENCE_PX` = 256 px width: a residual
+measured in pixels of the actual (``W`` px wide) image is multiplied by ``256 / W`` (:func:`pixel_scale`, the ONE
+place where resolution enters). The A.5 weights were set for the thesis's image resolution (not stated there);
+256 px is this project's full camera (:func:`hands.data.motion.default_camera`) and the weights are used unchanged.
+Depth terms (intra, inter, scale, translation in the temporal term) are in metres; angles in radians; shape
+coefficients and dense features are unit-free (t_c = 0.04 in the units of
+:func:`hands.render.two_hands.dense_features`).
+
+Choices where the thesis leaves room (documented deviations):
+
+* ``psi``: the hand-id feature ``sigma`` (0.5 right, 0 left) differs by 0.5 > t_c between the hands, so the
+  nearest pixel of a vertex with distance < t_c is always on its own hand: the search runs over that hand's
+  pixels only (same result, half the work). Background pixels take no part.
+* Visibility: a vertex counts in Phi_dense and Phi_intra when ``psi(x) != empty`` AND it is seen in a render of
+  the current estimate (redone with the boundary selection). Our dense embedding (3-D MDS of geodesic distances)
+  puts a vertex on the back of a finger within t_c of the front pixel in front of it, so without this gate ~half
+  the matches belong to hidden vertices, ~3-4 reference px off, and the term's minimum leaves the truth.
+* Silhouette: the distance field is *signed* (pixels inside hand ``h`` negative, outside positive, distance to the
+  boundary half-way between pixel centres), set to 0 on the other hand's pixels (Fig. 5.3); the residual is its
+  bilinear value, whose square is ``DT^2`` of Eq. 5.5 (signed = smooth through 0 for LM). Boundary vertices are
+  chosen from the current estimate's render (:func:`select_boundary`): fit vertices next to a model-to-background
+  edge (not a hand-hand edge) of the rendered labels, not hidden, whose normal is within 60 deg of perpendicular to
+  the viewing ray, and whose projection lies within 0.5 px of the rendered outline (the ``boundary_vertices``
+  closest to it); each gets the normal weight ``1 - |n . ray|`` (Habermann et al. 2019 weight vertices by how
+  grazing their normal is; this is our form of it). Choosing by the distance to the rendered outline keeps the
+  term's minimum at the truth (vertices merely near the edge lie ~0.5 px inside and shrink the fit). The
+  selection is redone at the start of every LM segment (``FitterConfig.boundary_updates`` segments per frame),
+  not after every single iteration.
+* Keypoints: the heatmap argmax is refined to sub-pixel by a 3-point parabola through the log heat (exact for a
+  Gaussian heatmap); at 64 px a whole pixel is ~8 mm at 0.5 m. Off with ``key_subpixel=False``.
+* Overlap: each collision sphere (centre ``c``, radius ``r``, :meth:`TwoHandModel.collision_spheres`) becomes an
+  isotropic Gaussian with ``sigma = r / 3`` (the sphere holds the Gaussian's mass). The overlap of a pair is the
+  closed-form product integral *normalised* by ``sqrt(int N_i^2 int N_j^2)`` (unit-free, 1 for identical
+  Gaussians, independent of the length unit, which the thesis does not give):
+  ``o_ij = (2 s_i s_j / (s_i^2 + s_j^2))^{3/2} exp(-|c_i - c_j|^2 / (2 (s_i^2 + s_j^2)))``. Pairs: every
+  left/right pair and, within a hand, pairs of spheres on different fingers that do not touch in the rest pose
+  (palm spheres only against the other hand). Only the ``overlap_pairs`` pairs with the largest overlap at the
+  start of a segment enter the residual (the others are ~0).
+* Pose prior ``1_{>t_theta}``: applied to each hand's 45-d articulation vector (its norm against t_theta).
+* Temporal term: on ``beta`` and the full ``theta`` (articulation, global rotation, translation) of each hand.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import Tensor
+
+__all__ = [
+    "N_HAND",
+    "REFERENCE_PX",
+    "Observations",
+    "Posed",
+    "StackedPoser",
+    "TermWeights",
+    "fit_vertex_subset",
+    "omega_0",
+    "omega_overlap",
+    "omega_scale",
+    "overlap_candidates",
+    "pair_overlap",
+    "phi_dense",
+    "phi_inter",
+    "phi_intra",
+    "phi_key",
+    "phi_sil",
+    "pixel_scale",
+    "prepare_observations",
+    "sample_bilinear",
+    "select_boundary",
+    "select_overlap_pairs",
+    "split_params",
+]
+
+N_HAND = 61  # 10 betas + 45 articulation + 3 global rotation + 3 translation
+N_BETAS = 10
+REFERENCE_PX = 256
+SIGMA_SIDE = (0.0, 0.5)  # sigma(LEFT), sigma(RIGHT) of Eq. 5.14
+SPHERE_TO_SIGMA = 1.0 / 3.0
+
+
+@dataclass(frozen=True)
+class TermWeights:
+    """Weights and thresholds of thesis A.5 (the defaults ARE A.5; change them only for an ablation)."""
+
+    lambda_d: float = 0.003
+    lambda_sil: float = 0.0045
+    lambda_key: float = 0.005
+    lambda_intra: float = 0.3
+    lambda_inter: float = 0.1
+    lambda_beta: float = 0.025
+    lambda_theta: float = 0.0375
+    lambda_tau: float = 0.3
+    lambda_sym: float = 0.5
+    lambda_n: float = 4.6e5
+    lambda_s: float = 1e3
+    t_theta: float = 0.1
+    t_r: float = 2.3
+    t_c: float = 0.04
+    t_h: float = 0.7
+    mu: float = 1.0
+
+
+def pixel_scale(width: int) -> float:
+    """Factor turning pixels of a ``width``-px image into pixels of the 256-px reference image (module docstring)."""
+    return REFERENCE_PX / float(width)
+
+
+def split_params(x: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """``x (B, 122)`` -> ``betas (B, 2, 10)``, ``pose (B, 2, 45)``, ``global_orient (B, 2, 3)``,
+    ``transl (B, 2, 3)``."""
+    xh = x.reshape(x.shape[0], 2, N_HAND)
+    return xh[..., :10], xh[..., 10:55], xh[..., 55:58], xh[..., 58:61]
+
+
+def fit_vertex_subset(model, n: int | None) -> np.ndarray:
+    """Indices of the ``n`` fit vertices (farthest-point sampling on the right template from the wrist side;
+    the left hand shares the indexing); ``None`` or ``n >= V``: all vertices. ``(n,)`` int64, sorted."""
+    v = model.right.v_template.detach().cpu().numpy().astype(np.float64)
+    nv = v.shape[0]
+    if n is None or n >= nv:
+        return np.arange(nv)
+    if n < 1:
+        raise ValueError(f"fit_vertices must be >= 1 or None, got {n}")
+    chosen = [0]
+    d = np.linalg.norm(v - v[0], axis=1)
+    for _ in range(n - 1):
+        i = int(np.argmax(d))
+        chosen.append(i)
+        d = np.minimum(d, np.linalg.norm(v - v[i], axis=1))
+    return np.sort(np.asarray(chosen, dtype=np.int64))
+
+
+@dataclass
+class Posed:
+    """Both hands posed from ``x (B, 122)`` (metres, camera frame; hand axis 1 = left, right).
+
+    Attributes:
+        vertices: ``(B, 2, Vf, 3)`` the fit vertices.
+        keypoints: ``(B, 2, 21, 3)``.
+        centres: ``(B, 2, S, 3)`` collision sphere centres.
+        palm: ``(B, 2)`` palm length of each hand's shape (wrist -> middle MCP of the rest pose), metres.
+    """
+
+    vertices: Tensor
+    keypoints: Tensor
+    centres: Tensor
+    palm: Tensor
+
+
+class StackedPoser:
+    """Poses both hands of a :class:`~hands.models.two_hands.TwoHandModel` in one call, only the fit vertices,
+    the 21 keypoints and the collision sphere centres (the LM's inner loop; ``torch.func`` traceable).
+
+    Args:
+        model: the two-hand model (its dtype is used).
+        vertex_idx: ``(Vf,)`` fit vertex indices (:func:`fit_vertex_subset`).
+    """
+
+    def __init__(self, model, vertex_idx: np.ndarray) -> None:
+        hands = model.hands
+        idx = torch.as_tensor(np.asarray(vertex_idx), dtype=torch.long)
+        self.idx = idx
+        tips = [m.fingertip_ids for m in hands]
+        both = [torch.cat([idx, t]) for t in tips]  # fit vertices, then the 5 tips
+        self.n_fit = int(idx.numel())
+        self.rest = torch.stack([m.rest_joints_mean for m in hands])  # (2, 16, 3)
+        self.jdirs = torch.stack([m.joint_shapedirs[..., :N_BETAS] for m in hands])  # (2, 16, 3, 10)
+        self.v0 = torch.stack([m.v_template[b] for m, b in zip(hands, both, strict=True)])  # (2, n, 3)
+        self.sdirs = torch.stack([m.shapedirs[b][..., :N_BETAS] for m, b in zip(hands, both, strict=True)])
+        self.pdirs = torch.stack(
+            [m.posedirs[b].reshape(-1, m.posedirs.shape[-1]).T for m, b in zip(hands, both, strict=True)]
+        )  # (2, 135, 3n)
+        self.w = torch.stack([m.lbs_weights[b] for m, b in zip(hands, both, strict=True)])  # (2, n, 16)
+        self.parents = hands[0]._parents_tuple
+        self.kp_index = hands[0]._kp_index
+        sph = model.spheres
+        self.sph_w = torch.stack([s.weights for s in sph])  # (2, S, 21)
+        self.sph_j = torch.stack([s.joints for s in sph])  # (2, S)
+        self.rest_tip0 = torch.stack([m.v_template[t] for m, t in zip(hands, tips, strict=True)])  # (2, 5, 3)
+        self.rest_tipd = torch.stack([m.shapedirs[t][..., :N_BETAS] for m, t in zip(hands, tips, strict=True)])
+
+    def rest_keypoints(self, betas: Tensor) -> Tensor:
+        """``(B, 2, 10)`` -> ``(B, 2, 21, 3)`` rest-pose keypoints of the shaped hands (model frame, m)."""
+        j = self.rest + torch.einsum("bhk,hjck->bhjc", betas, self.jdirs)
+        t = self.rest_tip0 + torch.einsum("bhk,hvck->bhvc", betas, self.rest_tipd)
+        return torch.cat([j, t], 2)[:, :, self.kp_index]
+
+    def __call__(self, x: Tensor) -> Posed:
+        from hands.models.lbs import batch_rigid_transform, pose_features
+        from hands.models.rotations import axis_angle_to_matrix
+
+        b = x.shape[0]
+        betas, pose, go, tr = split_params(x)
+        rot = axis_angle_to_matrix(torch.cat([go, pose], -1).reshape(2 * b, 16, 3))
+        rest = self.rest + torch.einsum("bhk,hjck->bhjc", betas, self.jdirs)
+        joints, rel = batch_rigid_transform(rot, rest.reshape(2 * b, 16, 3), self.parents)
+        v = self.v0 + torch.einsum("bhk,hvck->bhvc", betas, self.sdirs)
+        feats = pose_features(rot).reshape(b, 2, -1)
+        v = v + torch.einsum("bhf,hfn->bhn", feats, self.pdirs).reshape(b, 2, -1, 3)
+        rel = rel.reshape(b, 2, 16, 4, 4)
+        t = torch.einsum("hvj,bhjn->bhvn", self.w, rel[..., :3, :].reshape(b, 2, 16, 12)).reshape(b, 2, -1, 3, 4)
+        verts = torch.einsum("bhvij,bhvj->bhvi", t[..., :3], v) + t[..., 3] + tr[:, :, None]
+        kp = torch.cat([joints.reshape(b, 2, 16, 3) + tr[:, :, None], verts[:, :, self.n_fit :]], 2)[
+            :, :, self.kp_index
+        ]
+        rkp = torch.cat([rest, self.rest_tip0 + torch.einsum("bhk,hvck->bhvc", betas, self.rest_tipd)], 2)
+        rkp = rkp[:, :, self.kp_index]
+        c_rest = torch.einsum("hsk,bhkc->bhsc", self.sph_w, rkp)
+        a = torch.stack([rel[:, h, self.sph_j[h]] for h in range(2)], 1)  # (B, 2, S, 4, 4)
+        centres = torch.einsum("bhsij,bhsj->bhsi", a[..., :3, :3], c_rest) + a[..., :3, 3] + tr[:, :, None]
+        palm = (rkp[:, :, 9] - rkp[:, :, 0]).norm(dim=-1)
+        return Posed(verts[:, :, : self.n_fit], kp, centres, palm)
+
+
+def project_k(points: Tensor, K: Tensor) -> Tensor:
+    """``(..., 3)`` metres -> ``(..., 2)`` pixels with ``K (3, 3)`` (no skew assumed beyond K[0, 1])."""
+    z = points[..., 2]
+    u = K[0, 0] * points[..., 0] / z + K[0, 1] * points[..., 1] / z + K[0, 2]
+    v = K[1, 1] * points[..., 1] / z + K[1, 2]
+    return torch.stack([u, v], -1)
+
+
+# ------------------------------------------------------------------------------------------ observations
+@dataclass
+class Observations:
+    """Everything the terms read, for ``N`` frames (torch tensors in the fitter's dtype unless noted).
+
+    Attributes:
+        seg: ``(N, H, W)`` int64 segmentation {0 bg, 1 left, 2 right} (argmax of the probabilities).
+        psi_uv: ``(N, 2, V, 2)`` pixel ``(u, v)`` matched to each vertex (Eq. 5.15), 0 where invalid.
+        psi_valid: ``(N, 2, V)`` bool, ``psi(x) != empty`` (Eq. 5.16).
+        q_intra: ``(N, 2, V)`` metres, ``alpha D_intra(psi(x))`` (Eq. 5.7), 0 where invalid.
+        sdf: ``(N, 2, H, W)`` pixels (of the actual image), signed distance to each hand's silhouette edge,
+            0 on the other hand's pixels.
+        key_uv: ``(N, 12, 2)`` pixels, ``Q_key`` (left FIT_KP then right FIT_KP).
+        key_valid: ``(N, 12)`` bool, heat max > t_h (Eq. 5.19).
+        d_hand: ``(N, 2)`` the medians ``d_left, d_right`` of Eq. 5.17 (unit-free, NaN when a hand has no pixel).
+        q_inter: ``(N,)`` metres, ``alpha d_inter`` (0 in the same-sign case).
+        alpha: ``(N,)`` metres, the palm length used.
+        width, height: image size, pixels.
+    """
+
+    seg: Tensor
+    psi_uv: Tensor
+    psi_valid: Tensor
+    q_intra: Tensor
+    sdf: Tensor
+    key_uv: Tensor
+    key_valid: Tensor
+    d_hand: Tensor
+    q_inter: Tensor
+    alpha: Tensor
+    width: int
+    height: int
+
+    def __len__(self) -> int:
+        return int(self.seg.shape[0])
+
+    def take(self, index) -> Observations:
+        """The frames at ``index`` (int, slice or index tensor) as a new :class:`Observations`."""
+        names = ("seg", "psi_uv", "psi_valid", "q_intra", "sdf", "key_uv", "key_valid", "d_hand", "q_inter", "alpha")
+        out = {n: getattr(self, n)[index] for n in names}
+        return Observations(**out, width=self.width, height=self.height)
+
+
+def _signed_distance(mask: np.ndarray, other: np.ndarray) -> np.ndarray:
+    """Signed distance (pixels) to the edge of ``mask`` (H, W) bool, half-way between pixel centres: negative
+    inside, positive outside, 0 on ``other`` (the other hand's pixels, Fig. 5.3)."""
+    from scipy.ndimage import distance_transform_edt
+
+    if not mask.any():
+        return np.where(other, 0.0, float(max(mask.shape))).astype(np.float64)
+    d_out = distance_transform_edt(~mask)  # outside: distance to the nearest hand pixel centre
+    d_in = distance_transform_edt(mask)  # inside: distance to the nearest non-hand pixel centre
+    sdf = np.where(mask, -(d_in - 0.5), d_out - 0.5)
+    return np.where(other, 0.0, sdf)
+
+
+def _subpixel(heat: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Parabola through the log heat at the argmax and its two neighbours, per axis (clamped to +-0.5 px)."""
+    n, c, h, w = heat.shape
+    lh = np.log(np.clip(heat, 1e-12, None))
+    ni, ci = np.meshgrid(np.arange(n), np.arange(c), indexing="ij")
+
+    def off(a, b, m):
+        den = a - 2.0 * m + b
+        o = np.where(den < -1e-12, 0.5 * (a - b) / np.where(den < -1e-12, den, -1.0), 0.0)
+        return np.clip(o, -0.5, 0.5)
+
+    r0, r1 = np.clip(rows - 1, 0, h - 1), np.clip(rows + 1, 0, h - 1)
+    c0, c1 = np.clip(cols - 1, 0, w - 1), np.clip(cols + 1, 0, w - 1)
+    m = lh[ni, ci, rows, cols]
+    dr = np.where((rows > 0) & (rows < h - 1), off(lh[ni, ci, r0, cols], lh[ni, ci, r1, cols], m), 0.0)
+    dc = np.where((cols > 0) & (cols < w - 1), off(lh[ni, ci, rows, c0], lh[ni, ci, rows, c1], m), 0.0)
+    return rows + dr, cols + dc
+
+
+def prepare_observations(
+    seg_prob: np.ndarray,
+    dense: np.ndarray,
+    heat: np.ndarray,
+    intra: np.ndarray,
+    inter: np.ndarray,
+    features: np.ndarray,
+    alpha: float | np.ndarray,
+    weights: TermWeights | None = None,
+    key_subpixel: bool = True,
+    dtype: torch.dtype = torch.float32,
+) -> Observations:
+    """Preprocess network outputs of ``N`` frames (module docstring; thesis 5.4.1).
+
+    Args:
+        seg_prob: ``(N, 3, H, W)`` class probabilities (bg, left, right).
+        dense: ``(N, 3, H, W)`` dense matching features (units of ``dense_features``).
+        heat: ``(N, 12, H, W)`` keypoint heatmaps (peak 1), left FIT_KP then right FIT_KP.
+        intra: ``(N, H, W)`` intra-hand relative depth / palm length.
+        inter: ``(N, H, W)`` inter-hand distance / palm length.
+        features: ``(V, 3)`` ``eta`` of the model vertices (:func:`hands.render.two_hands.dense_features`).
+        alpha: palm length, metres (scalar or ``(N,)``).
+        weights: thresholds t_c, t_h (A.5 by default).
+        key_subpixel: refine the heat argmax to sub-pixel (module docstring).
+        dtype: float dtype of the returned tensors.
+
+    Returns:
+        :class:`Observations`.
+    """
+    w_ = weights or TermWeights()
+    seg_prob = np.asarray(seg_prob)
+    if seg_prob.ndim != 4 or seg_prob.shape[1] != 3:
+        raise ValueError(f"prepare_observations: seg_prob must be (N, 3, H, W), got {seg_prob.shape}")
+    n, _, h, w = seg_prob.shape
+    for name, a, shp in (
+        ("dense", dense, (n, 3, h, w)),
+        ("heat", heat, (n, 12, h, w)),
+        ("intra", intra, (n, h, w)),
+        ("inter", inter, (n, h, w)),
+    ):
+        if np.shape(a) != shp:
+            raise ValueError(f"prepare_observations: {name} must be {shp}, got {np.shape(a)}")
+    feats = torch.as_tensor(np.asarray(features, dtype=np.float32))
+    nv = feats.shape[0]
+    alpha_n = np.broadcast_to(np.asarray(alpha, dtype=np.float64), (n,)).copy()
+    if not (np.isfinite(alpha_n).all() and (alpha_n > 0).all()):
+        raise ValueError(f"prepare_observations: alpha must be a positive length in metres, got {alpha!r}")
+    seg = np.asarray(seg_prob).argmax(1)  # (N, H, W)
+    dense_t = torch.as_tensor(np.asarray(dense, dtype=np.float32))
+    psi_uv = np.zeros((n, 2, nv, 2))
+    psi_valid = np.zeros((n, 2, nv), dtype=bool)
+    q_intra = np.zeros((n, 2, nv))
+    sdf = np.zeros((n, 2, h, w))
+    d_hand = np.full((n, 2), np.nan)
+    q_inter = np.zeros(n)
+    intra = np.asarray(intra, dtype=np.float64)
+    inter = np.asarray(inter, dtype=np.float64)
+    for i in range(n):
+        for hnd in range(2):
+            mask = seg[i] == hnd + 1
+            sdf[i, hnd] = _signed_distance(mask, seg[i] == 2 - hnd)
+            rr, cc = np.nonzero(mask)
+            if rr.size == 0:
+                continue
+            pix = dense_t[i][:, rr, cc].T  # (P, 3); sigma equal on both sides: drops out of the distance
+            dmin, arg = torch.cdist(feats, pix).min(dim=1)  # (V,)
+            ok = (dmin < w_.t_c).numpy()
+            a = arg.numpy()
+            psi_uv[i, hnd] = np.where(ok[:, None], np.stack([cc[a], rr[a]], 1), 0.0)
+            psi_valid[i, hnd] = ok
+            q_intra[i, hnd] = np.where(ok, alpha_n[i] * intra[i, rr[a], cc[a]], 0.0)
+            d_hand[i, hnd] = np.median(inter[i, rr, cc])
+        dl, dr = d_hand[i]
+        if np.isfinite(dl) and np.isfinite(dr) and dl * dr < 0:
+            q_inter[i] = alpha_n[i] * 0.5 * (dl - dr)
+        elif np.isfinite(dl) and not np.isfinite(dr):
+            q_inter[i] = alpha_n[i] * dl
+        elif np.isfinite(dr) and not np.isfinite(dl):
+            q_inter[i] = -alpha_n[i] * dr
+    heat = np.asarray(heat, dtype=np.float64)
+    flat = heat.reshape(n, 12, -1)
+    am = flat.argmax(-1)
+    rows, cols = am // w, am % w
+    conf = np.take_along_axis(flat, am[..., None], -1)[..., 0]
+    if key_subpixel:
+        rows, cols = _subpixel(heat, rows, cols)
+    key_uv = np.stack([cols, rows], -1).astype(np.float64)
+
+    def t(a, dt=dtype):
+        return torch.as_tensor(np.asarray(a), dtype=dt)
+
+    return Observations(
+        seg=t(seg, torch.long),
+        psi_uv=t(psi_uv),
+        psi_valid=t(psi_valid, torch.bool),
+        q_intra=t(q_intra),
+        sdf=t(sdf),
+        key_uv=t(key_uv),
+        key_valid=t(conf > w_.t_h, torch.bool),
+        d_hand=t(d_hand),
+        q_inter=t(q_inter),
+        alpha=t(alpha_n),
+        width=int(w),
+        height=int(h),
+    )
+
+
+# ------------------------------------------------------------------------------------------ terms
+def sample_bilinear(img: Tensor, uv: Tensor) -> Tensor:
+    """Bilinear lookup: ``img (B, C, H, W)``, ``uv (B, C, N, 2)`` pixels -> ``(B, C, N)``; clamped to the image."""
+    b, c, h, w = img.shape
+    u = uv[..., 0].clamp(0.0, w - 1.000001)
+    v = uv[..., 1].clamp(0.0, h - 1.000001)
+    u0 = torch.floor(u).detach()
+    v0 = torch.floor(v).detach()
+    fu, fv = u - u0, v - v0
+    i0 = (v0.long() * w + u0.long()).reshape(b, c, -1)
+    flat = img.reshape(b, c, h * w)
+
+    def g(off):
+        return torch.gather(flat, 2, i0 + off).reshape(u.shape)
+
+    return (1 - fv) * ((1 - fu) * g(0) + fu * g(1)) + fv * ((1 - fu) * g(w) + fu * g(w + 1))
+
+
+def phi_dense(uv: Tensor, obs: Observations, vidx: Tensor, tw: TermWeights, active: Tensor | None = None) -> Tensor:
+    """Eq. 5.4: ``sqrt(lambda_d) s (Pi(x) - psi(x))`` on matched vertices; ``uv (B, 2, Vf, 2)`` px -> ``(B, 4 Vf)``
+    reference pixels (``s`` = :func:`pixel_scale`); ``active (B, 2, Vf)`` bool: also seen in the current estimate
+    (module docstring; ``None`` = every matched vertex)."""
+    valid = obs.psi_valid[:, :, vidx]
+    valid = (valid if active is None else valid & active)[..., None].to(uv.dtype)
+    r = (uv - obs.psi_uv[:, :, vidx]) * valid
+    return (tw.lambda_d**0.5 * pixel_scale(obs.width)) * r.reshape(uv.shape[0], -1)
+
+
+def phi_sil(uv_b: Tensor, weight_b: Tensor, obs: Observations, tw: TermWeights) -> Tensor:
+    """Eq. 5.5: ``sqrt(lambda_sil) w_b s SDF_h(Pi(x_b))``; ``uv_b (B, 2, Nb, 2)`` boundary-vertex pixels,
+    ``weight_b (B, 2, Nb)`` normal weights (0 = padding) -> ``(B, 2 Nb)`` reference pixels."""
+    d = sample_bilinear(obs.sdf, uv_b)
+    return (tw.lambda_sil**0.5 * pixel_scale(obs.width)) * (weight_b * d).reshape(uv_b.shape[0], -1)
+
+
+def phi_key(uv_kp: Tensor, obs: Observations, tw: TermWeights) -> Tensor:
+    """Eq. 5.6: ``uv_kp (B, 12, 2)`` projected FIT_KP keypoints (left then right) -> ``(B, 24)`` reference px."""
+    r = (uv_kp - obs.key_uv) * obs.key_valid[..., None].to(uv_kp.dtype)
+    return (tw.lambda_key**0.5 * pixel_scale(obs.width)) * r.reshape(uv_kp.shape[0], -1)
+
+
+def phi_intra(
+    verts: Tensor, roots: Tensor, obs: Observations, vidx: Tensor, tw: TermWeights, active: Tensor | None = None
+) -> Tensor:
+    """Eq. 5.7: ``verts (B, 2, Vf, 3)``, ``roots (B, 2, 3)`` metres -> ``(B, 2 Vf)`` metres (weighted);
+    ``active`` as :func:`phi_dense`."""
+    rel = verts[..., 2] - roots[:, :, None, 2]
+    valid = obs.psi_valid[:, :, vidx]
+    valid = valid if active is None else valid & active
+    r = (obs.q_intra[:, :, vidx] - rel) * valid.to(verts.dtype)
+    return tw.lambda_intra**0.5 * r.reshape(verts.shape[0], -1)
+
+
+def phi_inter(roots: Tensor, obs: Observations, tw: TermWeights) -> Tensor:
+    """Eq. 5.8: ``roots (B, 2, 3)`` metres -> ``(B, 1)`` metres (weighted)."""
+    return tw.lambda_inter**0.5 * (roots[:, 0, 2] - roots[:, 1, 2] - obs.q_inter)[:, None]
+
+
+def omega_0(x: Tensor, prev: Tensor | None, tw: TermWeights, prior: bool = True) -> Tensor:
+    """Eq. 5.10 as residuals ``(B, R0)``: shape Tikhonov (20), thresholded articulation (90), symmetry (10) when
+    ``prior``; temporal on betas and the full theta (122) when ``prev (B, 122)`` is given."""
+    betas, pose, _, _ = split_params(x)
+    parts = []
+    if prior:
+        parts.append(tw.lambda_beta**0.5 * betas.reshape(x.shape[0], -1))
+        on = (pose.detach().norm(dim=-1, keepdim=True) > tw.t_theta).to(x.dtype)
+        parts.append(tw.lambda_theta**0.5 * (pose * on).reshape(x.shape[0], -1))
+        parts.append(tw.lambda_sym**0.5 * (betas[:, 0] - betas[:, 1]))
+    if prev is not None:
+        parts.append(tw.lambda_tau**0.5 * (prev - x))
+    return torch.cat(parts, 1) if parts else x[:, :0]
+
+
+def omega_scale(palm: Tensor, alpha: Tensor, tw: TermWeights) -> Tensor:
+    """Eq. 5.12: ``palm (B, 2)``, ``alpha (B,)`` metres -> ``(B, 2)`` metres (weighted)."""
+    return tw.lambda_s**0.5 * (palm - alpha[:, None])
+
+
+def pair_overlap(ci: Tensor, si: Tensor, cj: Tensor, sj: Tensor) -> Tensor:
+    """Normalised Gaussian overlap (module docstring): centres ``(..., 3)``, sigmas ``(...)`` -> ``(...)`` in [0, 1]."""
+    s2 = si * si + sj * sj
+    d2 = ((ci - cj) ** 2).sum(-1)
+    return (2.0 * si * sj / s2) ** 1.5 * torch.exp(-d2 / (2.0 * s2))
+
+
+def overlap_candidates(model) -> Tensor:
+    """``(2S, 2S)`` bool: the sphere pairs of Eq. 5.11 over the stacked (left S, right S) spheres, upper triangle:
+    every left/right pair; within a hand, different fingers not touching in the mean-shape rest pose."""
+    s = model.spheres[0].n_spheres
+    out = torch.zeros(2 * s, 2 * s, dtype=torch.bool)
+    out[:s, s:] = True
+    for h, sph in enumerate(model.spheres):
+        z = torch.zeros(1, model.n_betas, dtype=sph.weights.dtype)
+        c = sph.rest_centers(z)[0]
+        r = sph.radii(z)[0]
+        touching = torch.cdist(c, c) < r[:, None] + r[None, :]
+        f = sph.finger
+        ok = (f[:, None] >= 0) & (f[None, :] >= 0) & (f[:, None] != f[None, :]) & ~touching
+        out[h * s : (h + 1) * s, h * s : (h + 1) * s] = torch.triu(ok, diagonal=1)
+    return out
+
+
+def select_overlap_pairs(centres: Tensor, sigmas: Tensor, candidates: Tensor, k: int) -> tuple[Tensor, Tensor]:
+    """The ``k`` candidate pairs with the largest overlap now: ``centres (B, 2, S, 3)``, ``sigmas (B, 2, S)`` ->
+    ``pairs (B, k, 2)`` long into the stacked 2S spheres and ``mask (B, k)`` (False = padding)."""
+    b = centres.shape[0]
+    c = centres.reshape(b, -1, 3)
+    s = sigmas.reshape(b, -1)
+    o = pair_overlap(c[:, :, None], s[:, :, None], c[:, None], s[:, None])  # (B, 2S, 2S)
+    o = torch.where(candidates, o, torch.full_like(o, -1.0)).reshape(b, -1)
+    k = min(k, int(candidates.sum()))
+    val, flat = o.topk(k, dim=1)
+    n = c.shape[1]
+    return torch.stack([flat // n, flat % n], -1), val > 1e-8
+
+
+def omega_overlap(centres: Tensor, sigmas: Tensor, pairs: Tensor, mask: Tensor, tw: TermWeights) -> Tensor:
+    """Eq. 5.11: ``sqrt(lambda_N) o_ij`` for the selected pairs -> ``(B, k)`` (unit-free)."""
+    b = centres.shape[0]
+    c = centres.reshape(b, -1, 3)
+    s = sigmas.reshape(b, -1)
+    i, j = pairs[..., 0], pairs[..., 1]
+    ci = torch.gather(c, 1, i[..., None].expand(-1, -1, 3))
+    cj = torch.gather(c, 1, j[..., None].expand(-1, -1, 3))
+    o = pair_overlap(ci, torch.gather(s, 1, i), cj, torch.gather(s, 1, j))
+    return tw.lambda_n**0.5 * o * mask.to(o.dtype)
+
+
+def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Area-weighted unit vertex normals: ``(V, 3)`` vertices, ``(F, 3)`` faces -> ``(V, 3)``."""
+    tri = vertices[faces]
+    fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    n = np.zeros_like(vertices)
+    for k in range(3):
+        np.add.at(n, faces[:, k], fn)
+    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+
+
+def select_boundary(
+    vertices: np.ndarray,
+    faces: tuple[np.ndarray, np.ndarray],
+    K: np.ndarray,
+    width: int,
+    height: int,
+    vidx: np.ndarray,
+    n_max: int,
+    max_angle_deg: float = 60.0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Boundary vertices of one frame's current estimate (module docstring, Eq. 5.5).
+
+    Args:
+        vertices: ``(2, V, 3)`` metres, the current full meshes.
+        faces: the two face arrays.
+        K, width, height: the camera.
+        vidx: ``(Vf,)`` fit vertex indices (boundary vertices are chosen among them).
+        n_max: slots per hand.
+        max_angle_deg: a boundary vertex's normal is within this of perpendicular to its viewing ray.
+
+    Returns:
+        ``index (2, n_max)`` int64 into ``vidx`` (0 for padding), ``weight (2, n_max)`` (0 for padding) and
+        ``visible (2, Vf)`` bool, the fit vertices seen in this render
+        (:func:`hands.render.two_hands.vertex_visibility`).
+    """
+    from scipy.ndimage import binary_dilation
+
+    from hands.render.raycast import render_buffers
+    from hands.render.two_hands import vertex_visibility
+
+    buf = render_buffers([(vertices[h], np.asarray(faces[h])) for h in range(2)], K, width, height)
+    lab = buf.mesh_id
+    fg = lab >= 0
+    edge_bg = binary_dilation(~fg, structure=np.ones((3, 3), bool)) & fg  # hand pixels touching background
+    visible = vertex_visibility(vertices[:, vidx], lab, buf.depth, np.asarray(K, dtype=np.float64))
+    sdf_union = torch.as_tensor(_signed_distance(fg, np.zeros_like(fg)))[None, None]  # model-to-background
+    index = np.zeros((2, n_max), np.int64)
+    weight = np.zeros((2, n_max))
+    for h in range(2):
+        band = binary_dilation(edge_bg & (lab == h), structure=np.ones((3, 3), bool))
+        v = vertices[h][vidx]
+        nrm = vertex_normals(vertices[h], np.asarray(faces[h]))[vidx]
+        ray = v / np.linalg.norm(v, axis=1, keepdims=True)
+        cos = np.abs((nrm * ray).sum(1))
+        z = v[:, 2]
+        u = K[0, 0] * v[:, 0] / z + K[0, 1] * v[:, 1] / z + K[0, 2]
+        w_ = K[1, 1] * v[:, 1] / z + K[1, 2]
+        c = np.clip(np.rint(u).astype(int), 0, width - 1)
+        r = np.clip(np.rint(w_).astype(int), 0, height - 1)
+        # on the model's own outline: |signed distance to the rendered model-to-background edge| < 0.5 px
+        on = sample_bilinear(sdf_union, torch.as_tensor(np.stack([u, w_], 1))[None, None])[0, 0].abs().numpy()
+        # not hidden behind another surface at that pixel (or the pixel is background)
+        unhidden = (~fg[r, c]) | (buf.depth[r, c] >= z - 0.004)
+        ok = band[r, c] & unhidden & (on < 0.5) & (cos < np.cos(np.deg2rad(90.0 - max_angle_deg)))
+        sel = np.flatnonzero(ok)
+        if sel.size > n_max:
+            sel = sel[np.argsort(on[sel])[:n_max]]
+        index[h, : sel.size] = sel
+        weight[h, : sel.size] = 1.0 - cos[sel]
+    return index, weight, visible

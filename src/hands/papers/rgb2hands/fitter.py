@@ -1,0 +1,583 @@
+"""The chapter-5 tracker: two MANO-format hands fitted to the network's outputs frame by frame (thesis 5.3).
+
+``f(nu) = Phi_dense + Phi_sil + Phi_key + Phi_intra + Phi_inter + Omega_0 + Omega_overlap + Omega_scale``
+(:mod:`hands.papers.rgb2hands.energies`, weights A.5), minimised per frame by the batched Levenberg-Marquardt of
+:func:`hands.fitting.solve` with a fixed number of iterations (10, Eq. 5.13), ``torch.func`` forward-mode Jacobians,
+then the error recovery of A.6 (a hand whose articulation norm exceeds ``t_r`` is rescaled to norm ``t_r``: the
+closest pose inside the threshold).
+
+Time order and batching: frame ``t`` of a sequence starts from frame ``t - 1``'s result and its temporal term
+(``lambda_tau``) refers to it, so the frames of one sequence are solved one after another; :func:`track_batch`
+solves frame ``t`` of *several sequences* as one LM batch (``B`` = number of sequences), which is what makes the
+evaluation fast. ``runtime_ms`` of a frame is the wall time of its time step (preprocessing share, boundary
+selection renders, LM) divided by the number of sequences in that step.
+
+Within a frame the iterations are split into ``boundary_updates`` segments; at the start of each the silhouette's
+boundary vertices are chosen from a render of the current estimate, the collision radii are recomputed from the
+current shape and the overlapping sphere pairs are selected (energies module docstring).
+
+Initialisation of the first frame (no previous frame; ``init`` overrides it): mean shape, flat articulation; each
+hand placed so that its middle-finger MCP projects onto the centroid of its segmentation, at the depth
+``z = f L / l`` where ``l`` is the mean image distance wrist -> detected fingertips and ``L`` the same 3-D distance
+of the mean-shape flat hand (fallback: the other hand's depth, else 0.5 m); the global rotation is the best of the 24
+rotations of the cube group (each hand's own dense + keypoint cost after ``init_iterations`` LM iterations of
+those terms from every candidate, all candidates in one batch). No temporal term on the first frame.
+"""
+
+from __future__ import annotations
+
+import copy
+import time
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from hands.papers.rgb2hands.energies import (
+    N_HAND,
+    Observations,
+    StackedPoser,
+    TermWeights,
+    fit_vertex_subset,
+    omega_0,
+    omega_overlap,
+    omega_scale,
+    overlap_candidates,
+    phi_dense,
+    phi_inter,
+    phi_intra,
+    phi_key,
+    phi_sil,
+    prepare_observations,
+    project_k,
+    select_boundary,
+    select_overlap_pairs,
+    split_params,
+)
+from hands.papers.rgb2hands.frames import FIT_KP
+
+__all__ = [
+    "FitResult",
+    "FitterConfig",
+    "TermSwitches",
+    "Tracker",
+    "observation_arrays_from_truth",
+    "track_batch",
+    "track_sequence",
+]
+
+
+@dataclass(frozen=True)
+class FitterConfig:
+    """Everything the fitter does (A.5 weights in :attr:`weights`; each term switchable).
+
+    Attributes:
+        weights: :class:`~hands.papers.rgb2hands.energies.TermWeights` (A.5).
+        use_dense, use_sil, use_key, use_intra, use_inter: the image terms (Eq. 5.4-5.8).
+        use_prior: shape Tikhonov, thresholded pose and left/right symmetry of Omega_0.
+        use_temporal: the temporal part of Omega_0 (against the previous frame).
+        use_overlap, use_scale: Omega_overlap (5.11), Omega_scale (5.12).
+        iterations: LM iterations per frame (10, 5.3.5).
+        recovery: the A.6 error recovery after every frame.
+        alpha: the user's palm length in metres (Eq. 5.12); ``None`` = the mean-shape palm.
+        fit_vertices: vertices per hand used by the dense, silhouette and intra terms (farthest-point subset of the
+            template, :func:`~hands.papers.rgb2hands.energies.fit_vertex_subset`; ``None`` = all 778 as the thesis,
+            which runs on a GPU; the subset is a speed choice for 2 CPU cores).
+        boundary_vertices: silhouette slots per hand.
+        boundary_updates: segments of the iterations, each with a fresh boundary/overlap selection.
+        overlap_pairs: sphere pairs in Omega_overlap's residual.
+        key_subpixel: sub-pixel heatmap maxima (energies module docstring).
+        init_iterations: LM iterations per rotation candidate on the first frame.
+        lm_mode: ``"levenberg"`` (Eq. 5.13: ``J^T J + mu I``, ``mu`` = :attr:`TermWeights.mu` at the start, then
+            adapted) or ``"marquardt"``.
+        jacobian: :func:`hands.fitting.solve`'s ``jacobian`` (``"forward"``: torch.func forward mode).
+        dtype: ``"float32"`` or ``"float64"``.
+    """
+
+    weights: TermWeights = field(default_factory=TermWeights)
+    use_dense: bool = True
+    use_sil: bool = True
+    use_key: bool = True
+    use_intra: bool = True
+    use_inter: bool = True
+    use_prior: bool = True
+    use_temporal: bool = True
+    use_overlap: bool = True
+    use_scale: bool = True
+    iterations: int = 10
+    recovery: bool = True
+    alpha: float | None = None
+    fit_vertices: int | None = 200
+    boundary_vertices: int = 32
+    boundary_updates: int = 2
+    overlap_pairs: int = 32
+    key_subpixel: bool = True
+    init_iterations: int = 5
+    lm_mode: str = "levenberg"
+    jacobian: str = "forward"
+    dtype: str = "float32"
+
+    def __post_init__(self) -> None:
+        if self.dtype not in ("float32", "float64"):
+            raise ValueError(f"FitterConfig: dtype must be 'float32' or 'float64', got {self.dtype!r}")
+        if self.iterations < 0 or self.init_iterations < 0 or self.boundary_updates < 1:
+            raise ValueError("FitterConfig: iterations, init_iterations >= 0 and boundary_updates >= 1 required")
+        if self.alpha is not None and not self.alpha > 0:
+            raise ValueError(f"FitterConfig: alpha must be a positive palm length in metres, got {self.alpha!r}")
+
+    @property
+    def torch_dtype(self) -> torch.dtype:
+        return torch.float64 if self.dtype == "float64" else torch.float32
+
+
+TermSwitches = ("use_dense", "use_sil", "use_key", "use_intra", "use_inter", "use_overlap", "use_scale")
+
+
+@dataclass
+class FitResult:
+    """The fit of ``N`` frames of one sequence (CH5 contract). Hands: axis 1 = left, right.
+
+    Attributes:
+        keypoints3d: ``(N, 2, 21, 3)`` metres, camera frame.
+        keypoints2d: ``(N, 2, 21, 2)`` pixels.
+        betas: ``(N, 2, 10)``.
+        pose: ``(N, 2, 45)`` articulation axis-angle, radians.
+        global_orient: ``(N, 2, 3)`` axis-angle, radians.
+        transl: ``(N, 2, 3)`` metres.
+        runtime_ms: ``(N,)`` wall time per frame (module docstring).
+        missed: ``(N,)`` bool, always False (the method always gives an estimate).
+        energy: ``(N,)`` final ``f = sum lambda r^2`` of the frame.
+    """
+
+    keypoints3d: np.ndarray
+    keypoints2d: np.ndarray
+    betas: np.ndarray
+    pose: np.ndarray
+    global_orient: np.ndarray
+    transl: np.ndarray
+    runtime_ms: np.ndarray
+    missed: np.ndarray
+    energy: np.ndarray
+
+
+def _cube_rotations() -> np.ndarray:
+    """The 24 proper rotations of the cube as axis-angle vectors ``(24, 3)``."""
+    from itertools import permutations, product
+
+    from scipy.spatial.transform import Rotation
+
+    mats = []
+    for perm in permutations(range(3)):
+        for signs in product((-1.0, 1.0), repeat=3):
+            m = np.zeros((3, 3))
+            for i, p in enumerate(perm):
+                m[i, p] = signs[i]
+            if np.linalg.det(m) > 0:
+                mats.append(m)
+    return Rotation.from_matrix(np.stack(mats)).as_rotvec()
+
+
+class Tracker:
+    """The fitter's model-side state (poser, features, candidates), built once per model/config.
+
+    Args:
+        model: :class:`~hands.models.two_hands.TwoHandModel` (copied to the config's dtype when it differs).
+        config: :class:`FitterConfig`.
+    """
+
+    def __init__(self, model, config: FitterConfig) -> None:
+        from hands.render.two_hands import dense_features
+
+        dt = config.torch_dtype
+        if model.right.v_template.dtype != dt:
+            model = copy.deepcopy(model).to(dt)
+        self.model = model
+        self.config = config
+        self.dtype = dt
+        self.vidx = fit_vertex_subset(model, config.fit_vertices)
+        self.vidx_t = torch.as_tensor(self.vidx)
+        self.poser = StackedPoser(model, self.vidx)
+        self.features = dense_features(model.right)
+        self.faces = tuple(m.faces.numpy() for m in model.hands)
+        self.candidates = overlap_candidates(model)
+        zero = torch.zeros(1, 2, 10, dtype=dt)
+        rkp = self.poser.rest_keypoints(zero)[0]
+        self.mean_palm = float((rkp[1, 9] - rkp[1, 0]).norm())
+        self.mean_reach = float((rkp[:, list(FIT_KP[1:])] - rkp[:, :1]).norm(dim=-1).mean())
+
+    @property
+    def alpha(self) -> float:
+        """The palm length of Eq. 5.12, metres."""
+        return self.mean_palm if self.config.alpha is None else float(self.config.alpha)
+
+    # ---------------------------------------------------------------- residuals
+    def residual_fn(
+        self,
+        obs: Observations,
+        K: Tensor,
+        cfg: FitterConfig,
+        prev: Tensor | None = None,
+        boundary: tuple[Tensor, Tensor, Tensor] | None = None,
+        overlap: tuple[Tensor, Tensor, Tensor] | None = None,
+        symmetric: bool = True,
+    ):
+        """The weighted residual function ``x (B, 122) -> (B, R)`` of the enabled terms (energies docstring).
+
+        Args:
+            obs: observations of the ``B`` problems.
+            K: ``(3, 3)`` intrinsics.
+            cfg: switches and weights.
+            prev: ``(B, 122)`` previous frame (temporal term; ``None`` = none).
+            boundary: ``index (B, 2, Nb)`` into the fit vertices, ``weight (B, 2, Nb)`` and ``visible (B, 2, Vf)``
+                (the current estimate's visible fit vertices, gating dense and intra; ``None``: no gate).
+            overlap: ``pairs (B, k, 2)``, ``mask (B, k)``, ``sigmas (B, 2, S)`` (``use_overlap``).
+            symmetric: include the left/right shape symmetry of Omega_0.
+        """
+        tw, vidx = cfg.weights, self.vidx_t
+        fit_kp = list(FIT_KP)
+        prev_t = prev if cfg.use_temporal else None
+
+        active = None if boundary is None else boundary[2]
+
+        def fn(x: Tensor) -> Tensor:
+            p = self.poser(x)
+            b = x.shape[0]
+            parts = []
+            uv = project_k(p.vertices, K) if (cfg.use_dense or cfg.use_sil) else None
+            if cfg.use_dense:
+                parts.append(phi_dense(uv, obs, vidx, tw, active))
+            if cfg.use_sil and boundary is not None:
+                bi, bw, _ = boundary
+                uv_b = torch.gather(uv, 2, bi[..., None].expand(-1, -1, -1, 2))
+                parts.append(phi_sil(uv_b, bw, obs, tw))
+            if cfg.use_key:
+                kp = p.keypoints[:, :, fit_kp].reshape(b, 12, 3)
+                parts.append(phi_key(project_k(kp, K), obs, tw))
+            roots = p.keypoints[:, :, 0]
+            if cfg.use_intra:
+                parts.append(phi_intra(p.vertices, roots, obs, vidx, tw, active))
+            if cfg.use_inter:
+                parts.append(phi_inter(roots, obs, tw))
+            if cfg.use_prior or prev_t is not None:
+                r0 = omega_0(x, prev_t, tw, prior=cfg.use_prior)
+                if cfg.use_prior and not symmetric:
+                    r0 = torch.cat([r0[:, :110], r0[:, 120:]], 1)
+                parts.append(r0)
+            if cfg.use_overlap and overlap is not None:
+                pairs, mask, sig = overlap
+                parts.append(omega_overlap(p.centres, sig, pairs, mask, tw))
+            if cfg.use_scale:
+                parts.append(omega_scale(p.palm, obs.alpha, tw))
+            return torch.cat(parts, 1)
+
+        return fn
+
+    def _selections(self, x: Tensor, obs: Observations, K: np.ndarray, cfg: FitterConfig):
+        """Boundary vertices (renders of the current estimates) and overlap pairs at ``x (B, 122)``."""
+        boundary = overlap = None
+        if not (cfg.use_sil or cfg.use_overlap or cfg.use_dense or cfg.use_intra):
+            return boundary, overlap
+        betas, pose, go, tr = split_params(x)
+        with torch.no_grad():
+            out = self.model(betas=betas, pose=pose, global_orient=go, transl=tr)
+        if cfg.use_sil or cfg.use_dense or cfg.use_intra:
+            verts = out.vertices.numpy().astype(np.float64)
+            sel = [
+                select_boundary(v, self.faces, K, obs.width, obs.height, self.vidx, cfg.boundary_vertices)
+                for v in verts
+            ]
+            boundary = (
+                torch.as_tensor(np.stack([s[0] for s in sel])),
+                torch.as_tensor(np.stack([s[1] for s in sel]), dtype=self.dtype),
+                torch.as_tensor(np.stack([s[2] for s in sel])),
+            )
+        if cfg.use_overlap:
+            with torch.no_grad():
+                c, r = self.model.collision_spheres(out)
+                sig = r * (1.0 / 3.0)
+                pairs, mask = select_overlap_pairs(c, sig, self.candidates, cfg.overlap_pairs)
+            overlap = (pairs, mask, sig)
+        return boundary, overlap
+
+    def solve_frame(
+        self, x0: Tensor, obs: Observations, K: np.ndarray, prev: Tensor | None, cfg: FitterConfig | None = None
+    ) -> tuple[Tensor, Tensor]:
+        """``cfg.iterations`` LM iterations (in ``boundary_updates`` segments) from ``x0 (B, 122)``; then A.6.
+
+        Returns:
+            ``x (B, 122)`` and the final energy ``(B,)`` (``sum lambda r^2``, before the recovery).
+        """
+        from hands.fitting import solve
+
+        cfg = cfg or self.config
+        k_t = torch.as_tensor(K, dtype=self.dtype)
+        x = x0.to(self.dtype)
+        n_seg = max(1, min(cfg.boundary_updates, cfg.iterations))
+        its = [cfg.iterations // n_seg + (i < cfg.iterations % n_seg) for i in range(n_seg)]
+        energy = None
+        for n_it in its:
+            boundary, overlap = self._selections(x, obs, K, cfg)
+            fn = self.residual_fn(obs, k_t, cfg, prev, boundary, overlap)
+            res = solve(
+                fn,
+                x,
+                iterations=n_it,
+                jacobian=cfg.jacobian,
+                mode=cfg.lm_mode,
+                damping=cfg.weights.mu,
+                ftol=0.0,
+                xtol=0.0,
+            )
+            x, energy = res.x, 2.0 * res.cost
+        if cfg.recovery:
+            x = recover(x, cfg.weights.t_r)
+        return x, energy
+
+    # ---------------------------------------------------------------- initialisation
+    def initialise(self, obs: Observations, K: np.ndarray) -> Tensor:
+        """First-frame start ``(B, 122)`` (module docstring)."""
+        from hands.fitting import solve
+
+        b = len(obs)
+        dt = self.dtype
+        fx = float(K[0, 0])
+        seg = obs.seg.numpy()
+        x = torch.zeros(b, 2, N_HAND, dtype=dt)
+        depth = np.full((b, 2), np.nan)
+        centroid = np.zeros((b, 2, 2))
+        kuv = obs.key_uv.numpy().reshape(b, 2, 6, 2)
+        kval = obs.key_valid.numpy().reshape(b, 2, 6)
+        for i in range(b):
+            for h in range(2):
+                rr, cc = np.nonzero(seg[i] == h + 1)
+                centroid[i, h] = (cc.mean(), rr.mean()) if rr.size else (K[0, 2], K[1, 2])
+                if kval[i, h, 0] and kval[i, h, 1:].sum() >= 2:
+                    reach = np.linalg.norm(kuv[i, h, 1:][kval[i, h, 1:]] - kuv[i, h, 0], axis=1).mean()
+                    depth[i, h] = fx * self.mean_reach / max(reach, 1e-6)
+            for h in range(2):
+                if not np.isfinite(depth[i, h]):
+                    depth[i, h] = depth[i, 1 - h] if np.isfinite(depth[i, 1 - h]) else 0.5
+        rots = torch.as_tensor(_cube_rotations(), dtype=dt)  # (C, 3)
+        c = rots.shape[0]
+        xc = x[:, None].repeat(1, c, 1, 1)  # (B, C, 2, 61)
+        xc[..., 55:58] = rots[None, :, None]
+        flat = xc.reshape(b * c, 2, N_HAND)
+        with torch.no_grad():
+            out = self.model(global_orient=flat[..., 55:58].contiguous(), betas=flat[..., :10].contiguous())
+        kp9 = out.keypoints[:, :, 9].reshape(b, c, 2, 3)
+        z = torch.as_tensor(depth, dtype=dt)[:, None, :]
+        cen = torch.as_tensor(centroid, dtype=dt)[:, None]
+        target = torch.stack(
+            [(cen[..., 0] - K[0, 2]) * z / fx, (cen[..., 1] - K[1, 2]) * z / float(K[1, 1]), z.expand_as(cen[..., 0])],
+            -1,
+        )
+        xc[..., 58:61] = target - kp9
+        xflat = xc.reshape(b * c, 2 * N_HAND)
+        idx = torch.arange(b).repeat_interleave(c)
+        obs_c = obs.take(idx)
+        init_cfg = replace(
+            self.config,
+            use_sil=False,
+            use_intra=False,
+            use_inter=False,
+            use_overlap=False,
+            use_temporal=False,
+            use_scale=True,
+            use_prior=True,
+        )
+        k_t = torch.as_tensor(K, dtype=dt)
+        fn = self.residual_fn(obs_c, k_t, init_cfg, symmetric=False)
+        res = solve(
+            fn,
+            xflat,
+            iterations=self.config.init_iterations,
+            jacobian=self.config.jacobian,
+            mode=self.config.lm_mode,
+            damping=self.config.weights.mu,
+            ftol=0.0,
+            xtol=0.0,
+        )
+        xs = res.x
+        cost_cfg = replace(init_cfg, use_prior=False, use_scale=False)
+        with torch.no_grad():
+            p = self.poser(xs)
+            uv = project_k(p.vertices, k_t)
+            rd = phi_dense(uv, obs_c, self.vidx_t, cost_cfg.weights).reshape(b * c, 2, -1)
+            kp = project_k(p.keypoints[:, :, list(FIT_KP)].reshape(b * c, 12, 3), k_t)
+            rk = phi_key(kp, obs_c, cost_cfg.weights).reshape(b * c, 2, -1)
+            per_hand = (rd**2).sum(-1) + (rk**2).sum(-1)  # (B C, 2)
+        best = per_hand.reshape(b, c, 2).argmin(1)  # (B, 2)
+        xs = xs.reshape(b, c, 2, N_HAND)
+        return torch.stack([xs[torch.arange(b), best[:, h], h] for h in range(2)], 1).reshape(b, 2 * N_HAND)
+
+
+def recover(x: Tensor, t_r: float) -> Tensor:
+    """A.6: each hand's articulation with norm > ``t_r`` rescaled to norm ``t_r`` (the closest pose inside)."""
+    xh = x.reshape(x.shape[0], 2, N_HAND).clone()
+    pose = xh[..., 10:55]
+    n = pose.norm(dim=-1, keepdim=True)
+    xh[..., 10:55] = torch.where(n > t_r, pose * (t_r / n.clamp_min(1e-12)), pose)
+    return xh.reshape(x.shape[0], -1)
+
+
+def _arrays(net_out) -> tuple[np.ndarray, ...]:
+    names = ("seg_prob", "dense", "heat", "intra", "inter")
+    if isinstance(net_out, dict):
+        return tuple(np.asarray(net_out[n]) for n in names)
+    return tuple(np.asarray(getattr(net_out, n)) for n in names)
+
+
+def _check_k(K) -> np.ndarray:
+    k = np.asarray(K, dtype=np.float64)
+    if k.ndim == 3:
+        if not np.allclose(k, k[:1]):
+            raise ValueError("track: the camera must be fixed within a sequence (K differs between frames)")
+        k = k[0]
+    if k.shape != (3, 3):
+        raise ValueError(f"track: K must be (3, 3) or (N, 3, 3), got {k.shape}")
+    return k
+
+
+def track_batch(
+    net_outs: list, K, config: FitterConfig, model, inits: list | None = None, tracker: Tracker | None = None
+) -> list[FitResult]:
+    """Track several sequences at once: frame ``t`` of every sequence that has one is one LM batch.
+
+    Args:
+        net_outs: per sequence a ``NetOutput`` (or a dict) with ``seg_prob (N, 3, H, W)``, ``dense (N, 3, H, W)``,
+            ``heat (N, 12, H, W)``, ``intra (N, H, W)``, ``inter (N, H, W)`` (frames in time order; all sequences
+            of one image size).
+        K: ``(3, 3)`` intrinsics (or ``(N, 3, 3)``, all equal), pixels; the same camera for every sequence.
+        config: :class:`FitterConfig`.
+        model: :class:`~hands.models.two_hands.TwoHandModel`.
+        inits: per sequence ``None`` or a ``(122,)`` start vector for its first frame (layout of
+            :func:`~hands.papers.rgb2hands.energies.split_params`).
+        tracker: a :class:`Tracker` to reuse (built from ``model`` and ``config`` otherwise).
+
+    Returns:
+        One :class:`FitResult` per sequence.
+    """
+    k = _check_k(K)
+    tr = tracker or Tracker(model, config)
+    cfg = config
+    dt = tr.dtype
+    n_seq = len(net_outs)
+    if n_seq == 0:
+        return []
+    t0 = time.perf_counter()
+    obs_all = []
+    for no in net_outs:
+        arrs = _arrays(no)
+        obs_all.append(prepare_observations(*arrs, tr.features, tr.alpha, cfg.weights, cfg.key_subpixel, dtype=dt))
+    lengths = [len(o) for o in obs_all]
+    prep_ms = 1e3 * (time.perf_counter() - t0) / max(sum(lengths), 1)
+    t_max = max(lengths)
+    xs = [torch.zeros(n, 2 * N_HAND, dtype=dt) for n in lengths]
+    energy = [np.zeros(n) for n in lengths]
+    runtime = [np.full(n, prep_ms) for n in lengths]
+    for t in range(t_max):
+        tic = time.perf_counter()
+        live = [s for s in range(n_seq) if lengths[s] > t]
+        obs = _stack([obs_all[s].take(slice(t, t + 1)) for s in live])
+        if t == 0:
+            x0 = tr.initialise(obs, k)
+            if inits is not None:
+                for j, s in enumerate(live):
+                    if inits[s] is not None:
+                        x0[j] = torch.as_tensor(np.asarray(inits[s]), dtype=dt).reshape(-1)
+            prev_t = None
+        else:
+            x0 = torch.stack([xs[s][t - 1] for s in live])
+            prev_t = x0.clone()
+        x, e = tr.solve_frame(x0, obs, k, prev_t, cfg)
+        ms = 1e3 * (time.perf_counter() - tic) / len(live)
+        for j, s in enumerate(live):
+            xs[s][t] = x[j]
+            energy[s][t] = float(e[j])
+            runtime[s][t] += ms
+    results = []
+    k_t = torch.as_tensor(k, dtype=dt)
+    for s in range(n_seq):
+        betas, pose, go, trn = split_params(xs[s])
+        with torch.no_grad():
+            out = tr.model(betas=betas, pose=pose, global_orient=go, transl=trn)
+            kp2 = project_k(out.keypoints, k_t)
+        results.append(
+            FitResult(
+                keypoints3d=out.keypoints.double().numpy(),
+                keypoints2d=kp2.double().numpy(),
+                betas=betas.double().numpy(),
+                pose=pose.double().numpy(),
+                global_orient=go.double().numpy(),
+                transl=trn.double().numpy(),
+                runtime_ms=runtime[s],
+                missed=np.zeros(lengths[s], dtype=bool),
+                energy=energy[s],
+            )
+        )
+    return results
+
+
+def _stack(parts: list[Observations]) -> Observations:
+    names = ("seg", "psi_uv", "psi_valid", "q_intra", "sdf", "key_uv", "key_valid", "d_hand", "q_inter", "alpha")
+    return Observations(
+        **{n: torch.cat([getattr(p, n) for p in parts]) for n in names}, width=parts[0].width, height=parts[0].height
+    )
+
+
+def track_sequence(net_out, K, config: FitterConfig, model, init=None) -> FitResult:
+    """Track the frames of ONE sequence in time order (:func:`track_batch` with one sequence)."""
+    return track_batch([net_out], K, config, model, None if init is None else [init])[0]
+
+
+def observation_arrays_from_truth(
+    vertices: np.ndarray, keypoints: np.ndarray, K: np.ndarray, width: int, height: int, model
+) -> dict[str, np.ndarray]:
+    """Perfect network outputs rendered from true meshes (for tests and the benchmark; the table's oracle row
+    uses ``NetOutput.from_frames``, which follows the same definitions).
+
+    Args:
+        vertices: ``(N, 2, V, 3)`` metres; keypoints: ``(N, 2, 21, 3)`` metres.
+        K, width, height: the camera.
+        model: :class:`~hands.models.two_hands.TwoHandModel` (faces, dense features).
+
+    Returns:
+        ``{"seg_prob" (N, 3, H, W) one-hot, "dense" (N, 3, H, W), "heat" (N, 12, H, W) Gaussians of radius
+        0.07 x the longer edge of each hand's projected box (peak 1), "intra" (N, H, W), "inter" (N, H, W)}``
+        float32, normalised by each pixel's hand palm length.
+    """
+    from hands.models.camera import project
+    from hands.models.keypoints import palm_length
+    from hands.render.two_hands import dense_features, render_two_hands
+
+    feats = dense_features(model.right)
+    faces = tuple(m.faces.numpy() for m in model.hands)
+    n = vertices.shape[0]
+    out = {
+        "seg_prob": np.zeros((n, 3, height, width), np.float32),
+        "dense": np.zeros((n, 3, height, width), np.float32),
+        "heat": np.zeros((n, 12, height, width), np.float32),
+        "intra": np.zeros((n, height, width), np.float32),
+        "inter": np.zeros((n, height, width), np.float32),
+    }
+    yy, xx = np.mgrid[0:height, 0:width]
+    for i in range(n):
+        maps = render_two_hands(vertices[i], faces, K, width, height, feats, keypoints[i, :, 0])
+        palm = palm_length(keypoints[i])  # (2,)
+        for c in range(3):
+            out["seg_prob"][i, c] = maps.seg == c
+        out["dense"][i] = maps.dense.transpose(2, 0, 1)
+        hand = np.clip(maps.seg.astype(int) - 1, 0, 1)
+        fg = maps.seg > 0
+        out["intra"][i] = np.where(fg, maps.rel_depth_m / palm[hand], 0.0)
+        out["inter"][i] = np.where(fg, maps.inter_m / palm[hand], 0.0)
+        uv = project(vertices[i], K)
+        kuv = project(keypoints[i], K)
+        for h in range(2):
+            edge = float((uv[h].max(0) - uv[h].min(0)).max())
+            sig = 0.07 * edge
+            for j, kpi in enumerate(FIT_KP):
+                d2 = (xx - kuv[h, kpi, 0]) ** 2 + (yy - kuv[h, kpi, 1]) ** 2
+                out["heat"][i, 6 * h + j] = np.exp(-d2 / (2 * sig * sig))
+    return out
