@@ -44,6 +44,10 @@ Choices where the thesis leaves room (documented deviations):
   term's minimum at the truth (vertices merely near the edge lie ~0.5 px inside and shrink the fit). The
   selection is redone at the start of every LM segment (``FitterConfig.boundary_updates`` segments per frame),
   not after every single iteration.
+* ``psi`` sub-pixel: the matched pixel ``gamma`` is refined to ``gamma + delta`` (``|delta| <= 1`` px per axis) by
+  one Gauss-Newton step on ``M(gamma + delta) ~ M(gamma) + G delta`` (``G`` the dense map's image gradient on the
+  hand's pixels); at 64-128 px the pixel grid is coarse against the vertex spacing. Off with
+  ``psi_subpixel=False``.
 * Keypoints: the heatmap argmax is refined to sub-pixel by a 3-point parabola through the log heat (exact for a
   Gaussian heatmap); at 64 px a whole pixel is ~8 mm at 0.5 m. Off with ``key_subpixel=False``.
 * Overlap: each collision sphere (centre ``c``, radius ``r``, :meth:`TwoHandModel.collision_spheres`) becomes an
@@ -54,7 +58,11 @@ Choices where the thesis leaves room (documented deviations):
   left/right pair and, within a hand, pairs of spheres on different fingers that do not touch in the rest pose
   (palm spheres only against the other hand). Only the ``overlap_pairs`` pairs with the largest overlap at the
   start of a segment enter the residual (the others are ~0).
-* Pose prior ``1_{>t_theta}``: applied to each hand's 45-d articulation vector (its norm against t_theta).
+* Pose prior ``1_{>t_theta}``: applied to each hand's 45-d articulation vector (its norm against t_theta), measured
+  from the model's mean pose ``hands_mean`` (MANO's default, non-flat mean: "poses close to the mean pose are not
+  penalized"); the A.6 recovery measures ``||theta_h||`` from the same mean. The fitted ``pose`` itself stays in
+  the flat-mean axis-angle of :class:`~hands.models.two_hands.TwoHandModel`. (Measured from the flat hand, the
+  generator's plausible poses have norms of 2-3.5 rad and t_r = 2.3 would clamp most of them.)
 * Temporal term: on ``beta`` and the full ``theta`` (articulation, global rotation, translation) of each hand.
 """
 
@@ -316,6 +324,23 @@ def _subpixel(heat: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> tuple[np.
     return rows + dr, cols + dc
 
 
+def _dense_gradients(dense: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Image gradients ``(H, W, 3, 2)`` (d/du, d/dv) of the dense map ``(3, H, W)`` inside ``mask``: central
+    differences where both neighbours are in the mask, one-sided where one is, 0 where none is."""
+    g = np.zeros((*mask.shape, 3, 2))
+    m = np.pad(mask, 1)
+    d = np.pad(dense, ((0, 0), (1, 1), (1, 1)))
+    for ax, (dr, dc) in enumerate(((0, 1), (1, 0))):
+        fwd = m[1 + dr : m.shape[0] - 1 + dr, 1 + dc : m.shape[1] - 1 + dc]
+        bwd = m[1 - dr : m.shape[0] - 1 - dr, 1 - dc : m.shape[1] - 1 - dc]
+        df = d[:, 1 + dr : d.shape[1] - 1 + dr, 1 + dc : d.shape[2] - 1 + dc] - dense
+        db = dense - d[:, 1 - dr : d.shape[1] - 1 - dr, 1 - dc : d.shape[2] - 1 - dc]
+        both = fwd & bwd
+        grad = np.where(both, 0.5 * (df + db), np.where(fwd, df, np.where(bwd, db, 0.0)))
+        g[..., ax] = np.where(mask, grad, 0.0).transpose(1, 2, 0)
+    return g
+
+
 def prepare_observations(
     seg_prob: np.ndarray,
     dense: np.ndarray,
@@ -327,6 +352,7 @@ def prepare_observations(
     weights: TermWeights | None = None,
     key_subpixel: bool = True,
     dtype: torch.dtype = torch.float32,
+    psi_subpixel: bool = True,
 ) -> Observations:
     """Preprocess network outputs of ``N`` frames (module docstring; thesis 5.4.1).
 
@@ -341,6 +367,8 @@ def prepare_observations(
         weights: thresholds t_c, t_h (A.5 by default).
         key_subpixel: refine the heat argmax to sub-pixel (module docstring).
         dtype: float dtype of the returned tensors.
+        psi_subpixel: refine each match ``psi(x)`` within +-1 px by one Gauss-Newton step on the linearised dense
+            map (module docstring).
 
     Returns:
         :class:`Observations`.
@@ -384,7 +412,15 @@ def prepare_observations(
             dmin, arg = torch.cdist(feats, pix).min(dim=1)  # (V,)
             ok = (dmin < w_.t_c).numpy()
             a = arg.numpy()
-            psi_uv[i, hnd] = np.where(ok[:, None], np.stack([cc[a], rr[a]], 1), 0.0)
+            uv_i = np.stack([cc[a], rr[a]], 1).astype(np.float64)
+            if psi_subpixel:
+                dn = np.asarray(dense[i], dtype=np.float64)
+                g = _dense_gradients(dn, mask)[rr[a], cc[a]]  # (V, 3, 2)
+                res = dn[:, rr[a], cc[a]].T - np.asarray(features, dtype=np.float64)  # (V, 3)
+                gtg = np.einsum("vci,vcj->vij", g, g) + 1e-6 * np.eye(2)
+                step = -np.linalg.solve(gtg, np.einsum("vci,vc->vi", g, res)[..., None])[..., 0]
+                uv_i = uv_i + np.clip(step, -1.0, 1.0)
+            psi_uv[i, hnd] = np.where(ok[:, None], uv_i, 0.0)
             psi_valid[i, hnd] = ok
             q_intra[i, hnd] = np.where(ok, alpha_n[i] * intra[i, rr[a], cc[a]], 0.0)
             d_hand[i, hnd] = np.median(inter[i, rr, cc])
@@ -481,10 +517,15 @@ def phi_inter(roots: Tensor, obs: Observations, tw: TermWeights) -> Tensor:
     return tw.lambda_inter**0.5 * (roots[:, 0, 2] - roots[:, 1, 2] - obs.q_inter)[:, None]
 
 
-def omega_0(x: Tensor, prev: Tensor | None, tw: TermWeights, prior: bool = True) -> Tensor:
+def omega_0(
+    x: Tensor, prev: Tensor | None, tw: TermWeights, prior: bool = True, pose_mean: Tensor | None = None
+) -> Tensor:
     """Eq. 5.10 as residuals ``(B, R0)``: shape Tikhonov (20), thresholded articulation (90), symmetry (10) when
-    ``prior``; temporal on betas and the full theta (122) when ``prev (B, 122)`` is given."""
+    ``prior``; temporal on betas and the full theta (122) when ``prev (B, 122)`` is given. The articulation is
+    measured from ``pose_mean (2, 45)`` (the model's mean pose, module docstring; ``None`` = 0)."""
     betas, pose, _, _ = split_params(x)
+    if pose_mean is not None:
+        pose = pose - pose_mean
     parts = []
     if prior:
         parts.append(tw.lambda_beta**0.5 * betas.reshape(x.shape[0], -1))

@@ -4,7 +4,7 @@
 (:mod:`hands.papers.rgb2hands.energies`, weights A.5), minimised per frame by the batched Levenberg-Marquardt of
 :func:`hands.fitting.solve` with a fixed number of iterations (10, Eq. 5.13), ``torch.func`` forward-mode Jacobians,
 then the error recovery of A.6 (a hand whose articulation norm exceeds ``t_r`` is rescaled to norm ``t_r``: the
-closest pose inside the threshold).
+closest pose inside the threshold; measured from the model's mean pose, see the energies module docstring).
 
 Time order and batching: frame ``t`` of a sequence starts from frame ``t - 1``'s result and its temporal term
 (``lambda_tau``) refers to it, so the frames of one sequence are solved one after another; :func:`track_batch`
@@ -16,10 +16,10 @@ Within a frame the iterations are split into ``boundary_updates`` segments; at t
 boundary vertices are chosen from a render of the current estimate, the collision radii are recomputed from the
 current shape and the overlapping sphere pairs are selected (energies module docstring).
 
-Initialisation of the first frame (no previous frame; ``init`` overrides it): mean shape, flat articulation; each
+Initialisation of the first frame (no previous frame; ``init`` overrides it): mean shape, mean pose; each
 hand placed so that its middle-finger MCP projects onto the centroid of its segmentation, at the depth
 ``z = f L / l`` where ``l`` is the mean image distance wrist -> detected fingertips and ``L`` the same 3-D distance
-of the mean-shape flat hand (fallback: the other hand's depth, else 0.5 m); the global rotation is the best of the 24
+of the mean-shape flat hand (a flat hand in the image plane would give the exact depth; a bent one is placed deeper) (fallback: the other hand's depth, else 0.5 m); the global rotation is the best of the 24
 rotations of the cube group (each hand's own dense + keypoint cost after ``init_iterations`` LM iterations of
 those terms from every candidate, all candidates in one batch). No temporal term on the first frame.
 """
@@ -205,6 +205,8 @@ class Tracker:
         rkp = self.poser.rest_keypoints(zero)[0]
         self.mean_palm = float((rkp[1, 9] - rkp[1, 0]).norm())
         self.mean_reach = float((rkp[:, list(FIT_KP[1:])] - rkp[:, :1]).norm(dim=-1).mean())
+        means = [m.hands_mean if m.hands_mean is not None else torch.zeros(45, dtype=dt) for m in model.hands]
+        self.pose_mean = torch.stack(means).to(dt)  # (2, 45) the mean pose of Omega_0's prior and A.6
 
     @property
     def alpha(self) -> float:
@@ -260,7 +262,7 @@ class Tracker:
             if cfg.use_inter:
                 parts.append(phi_inter(roots, obs, tw))
             if cfg.use_prior or prev_t is not None:
-                r0 = omega_0(x, prev_t, tw, prior=cfg.use_prior)
+                r0 = omega_0(x, prev_t, tw, prior=cfg.use_prior, pose_mean=self.pose_mean)
                 if cfg.use_prior and not symmetric:
                     r0 = torch.cat([r0[:, :110], r0[:, 120:]], 1)
                 parts.append(r0)
@@ -331,7 +333,7 @@ class Tracker:
             )
             x, energy = res.x, 2.0 * res.cost
         if cfg.recovery:
-            x = recover(x, cfg.weights.t_r)
+            x = recover(x, cfg.weights.t_r, self.pose_mean)
         return x, energy
 
     # ---------------------------------------------------------------- initialisation
@@ -344,6 +346,7 @@ class Tracker:
         fx = float(K[0, 0])
         seg = obs.seg.numpy()
         x = torch.zeros(b, 2, N_HAND, dtype=dt)
+        x[..., 10:55] = self.pose_mean
         depth = np.full((b, 2), np.nan)
         centroid = np.zeros((b, 2, 2))
         kuv = obs.key_uv.numpy().reshape(b, 2, 6, 2)
@@ -364,7 +367,11 @@ class Tracker:
         xc[..., 55:58] = rots[None, :, None]
         flat = xc.reshape(b * c, 2, N_HAND)
         with torch.no_grad():
-            out = self.model(global_orient=flat[..., 55:58].contiguous(), betas=flat[..., :10].contiguous())
+            out = self.model(
+                betas=flat[..., :10].contiguous(),
+                pose=flat[..., 10:55].contiguous(),
+                global_orient=flat[..., 55:58].contiguous(),
+            )
         kp9 = out.keypoints[:, :, 9].reshape(b, c, 2, 3)
         z = torch.as_tensor(depth, dtype=dt)[:, None, :]
         cen = torch.as_tensor(centroid, dtype=dt)[:, None]
@@ -412,12 +419,14 @@ class Tracker:
         return torch.stack([xs[torch.arange(b), best[:, h], h] for h in range(2)], 1).reshape(b, 2 * N_HAND)
 
 
-def recover(x: Tensor, t_r: float) -> Tensor:
-    """A.6: each hand's articulation with norm > ``t_r`` rescaled to norm ``t_r`` (the closest pose inside)."""
+def recover(x: Tensor, t_r: float, pose_mean: Tensor | None = None) -> Tensor:
+    """A.6: each hand's articulation whose distance from ``pose_mean (2, 45)`` (default 0) exceeds ``t_r`` is moved
+    to distance ``t_r`` along the same direction (the closest pose inside the threshold). ``x (B, 122)``."""
     xh = x.reshape(x.shape[0], 2, N_HAND).clone()
-    pose = xh[..., 10:55]
+    mean = torch.zeros(2, 45, dtype=x.dtype) if pose_mean is None else pose_mean.to(x.dtype)
+    pose = xh[..., 10:55] - mean
     n = pose.norm(dim=-1, keepdim=True)
-    xh[..., 10:55] = torch.where(n > t_r, pose * (t_r / n.clamp_min(1e-12)), pose)
+    xh[..., 10:55] = mean + torch.where(n > t_r, pose * (t_r / n.clamp_min(1e-12)), pose)
     return xh.reshape(x.shape[0], -1)
 
 
