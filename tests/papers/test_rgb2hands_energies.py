@@ -116,8 +116,14 @@ def test_observations_match_the_truth(apart, tracker):
     err = np.linalg.norm(uv - obs.psi_uv[0].numpy(), axis=-1)[ok] * E.pixel_scale(PX)
     assert ok.sum() > 300 and np.median(err) < 2.0
     seg = obs.seg[0].numpy()
+    names = ("seg_prob", "dense", "heat", "intra", "inter")
+    whole = E.prepare_observations(
+        *[apart["arr"][k] for k in names], tracker.features, 0.09, dtype=DT, psi_subpixel=False
+    )
+    assert torch.equal(whole.psi_valid, obs.psi_valid)
+    assert float((whole.psi_uv - obs.psi_uv).abs().max()) <= 1.0  # the sub-pixel step stays within 1 px
     for h in range(2):
-        c, r = obs.psi_uv[0, h][obs.psi_valid[0, h]].long().T.numpy()
+        c, r = whole.psi_uv[0, h][whole.psi_valid[0, h]].long().T.numpy()
         assert (seg[r, c] == h + 1).all()
     # the silhouette field is signed and 0 on the other hand's pixels (Fig. 5.3)
     sdf = obs.sdf[0].numpy()

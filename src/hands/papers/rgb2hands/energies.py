@@ -207,6 +207,12 @@ class StackedPoser:
         self.sph_j = torch.stack([s.joints for s in sph])  # (2, S)
         self.rest_tip0 = torch.stack([m.v_template[t] for m, t in zip(hands, tips, strict=True)])  # (2, 5, 3)
         self.rest_tipd = torch.stack([m.shapedirs[t][..., :N_BETAS] for m, t in zip(hands, tips, strict=True)])
+        # the same buffers as 2-D right-hand matmul operands
+        self._jdirs2 = self.jdirs.reshape(2, -1, N_BETAS).transpose(1, 2).contiguous()  # (2, 10, 48)
+        self._sdirs2 = self.sdirs.reshape(2, -1, N_BETAS).transpose(1, 2).contiguous()  # (2, 10, 3n)
+        self._tipd2 = self.rest_tipd.reshape(2, -1, N_BETAS).transpose(1, 2).contiguous()  # (2, 10, 15)
+        self._wT = self.w.transpose(1, 2).contiguous()  # (2, 16, n)
+        self._sphT = self.sph_w.transpose(1, 2).contiguous()  # (2, 21, S)
 
     def rest_keypoints(self, betas: Tensor) -> Tensor:
         """``(B, 2, 10)`` -> ``(B, 2, 21, 3)`` rest-pose keypoints of the shaped hands (model frame, m)."""
@@ -215,30 +221,40 @@ class StackedPoser:
         return torch.cat([j, t], 2)[:, :, self.kp_index]
 
     def __call__(self, x: Tensor) -> Posed:
+        """``x (B, 122)`` -> :class:`Posed`. Every contraction with a constant buffer is a 2-D matmul with the
+        buffer on the right (per hand), so that ``vmap`` over Jacobian tangents never copies the buffers."""
         from hands.models.lbs import batch_rigid_transform, pose_features
         from hands.models.rotations import axis_angle_to_matrix
 
         b = x.shape[0]
         betas, pose, go, tr = split_params(x)
         rot = axis_angle_to_matrix(torch.cat([go, pose], -1).reshape(2 * b, 16, 3))
-        rest = self.rest + torch.einsum("bhk,hjck->bhjc", betas, self.jdirs)
-        joints, rel = batch_rigid_transform(rot, rest.reshape(2 * b, 16, 3), self.parents)
-        v = self.v0 + torch.einsum("bhk,hvck->bhvc", betas, self.sdirs)
         feats = pose_features(rot).reshape(b, 2, -1)
-        v = v + torch.einsum("bhf,hfn->bhn", feats, self.pdirs).reshape(b, 2, -1, 3)
+        rest, verts, rkp = [], [], []
+        for h in range(2):
+            bh = betas[:, h]
+            rest.append(self.rest[h] + (bh @ self._jdirs2[h]).reshape(b, 16, 3))
+            v = self.v0[h] + (bh @ self._sdirs2[h]).reshape(b, -1, 3)
+            verts.append(v + (feats[:, h] @ self.pdirs[h]).reshape(b, -1, 3))
+            tips = self.rest_tip0[h] + (bh @ self._tipd2[h]).reshape(b, 5, 3)
+            rkp.append(torch.cat([rest[h], tips], 1)[:, self.kp_index])
+        rest_t = torch.stack(rest, 1)
+        joints, rel = batch_rigid_transform(rot, rest_t.reshape(2 * b, 16, 3), self.parents)
         rel = rel.reshape(b, 2, 16, 4, 4)
-        t = torch.einsum("hvj,bhjn->bhvn", self.w, rel[..., :3, :].reshape(b, 2, 16, 12)).reshape(b, 2, -1, 3, 4)
-        verts = torch.einsum("bhvij,bhvj->bhvi", t[..., :3], v) + t[..., 3] + tr[:, :, None]
-        kp = torch.cat([joints.reshape(b, 2, 16, 3) + tr[:, :, None], verts[:, :, self.n_fit :]], 2)[
-            :, :, self.kp_index
-        ]
-        rkp = torch.cat([rest, self.rest_tip0 + torch.einsum("bhk,hvck->bhvc", betas, self.rest_tipd)], 2)
-        rkp = rkp[:, :, self.kp_index]
-        c_rest = torch.einsum("hsk,bhkc->bhsc", self.sph_w, rkp)
-        a = torch.stack([rel[:, h, self.sph_j[h]] for h in range(2)], 1)  # (B, 2, S, 4, 4)
-        centres = torch.einsum("bhsij,bhsj->bhsi", a[..., :3, :3], c_rest) + a[..., :3, 3] + tr[:, :, None]
-        palm = (rkp[:, :, 9] - rkp[:, :, 0]).norm(dim=-1)
-        return Posed(verts[:, :, : self.n_fit], kp, centres, palm)
+        joints = joints.reshape(b, 2, 16, 3)
+        out_v, centres = [], []
+        for h in range(2):
+            a12 = rel[:, h, :, :3, :].reshape(b, 16, 12).transpose(1, 2)  # (B, 12, 16)
+            t = (a12 @ self._wT[h]).transpose(1, 2).reshape(b, -1, 3, 4)  # (B, n, 3, 4)
+            out_v.append((t[..., :3] * verts[h][:, :, None, :]).sum(-1) + t[..., 3] + tr[:, h, None])
+            c_rest = (rkp[h].transpose(1, 2) @ self._sphT[h]).transpose(1, 2)  # (B, S, 3)
+            a = rel[:, h, self.sph_j[h]]  # (B, S, 4, 4)
+            centres.append((a[..., :3, :3] * c_rest[:, :, None, :]).sum(-1) + a[..., :3, 3] + tr[:, h, None])
+        v_all = torch.stack(out_v, 1)
+        kp = torch.cat([joints + tr[:, :, None], v_all[:, :, self.n_fit :]], 2)[:, :, self.kp_index]
+        rkp_t = torch.stack(rkp, 1)
+        palm = (rkp_t[:, :, 9] - rkp_t[:, :, 0]).norm(dim=-1)
+        return Posed(v_all[:, :, : self.n_fit], kp, torch.stack(centres, 1), palm)
 
 
 def project_k(points: Tensor, K: Tensor) -> Tensor:

@@ -16,12 +16,13 @@ Within a frame the iterations are split into ``boundary_updates`` segments; at t
 boundary vertices are chosen from a render of the current estimate, the collision radii are recomputed from the
 current shape and the overlapping sphere pairs are selected (energies module docstring).
 
-Initialisation of the first frame (no previous frame; ``init`` overrides it): mean shape, mean pose; each
-hand placed so that its middle-finger MCP projects onto the centroid of its segmentation, at the depth
-``z = f L / l`` where ``l`` is the mean image distance wrist -> detected fingertips and ``L`` the same 3-D distance
-of the mean-shape flat hand (a flat hand in the image plane would give the exact depth; a bent one is placed deeper) (fallback: the other hand's depth, else 0.5 m); the global rotation is the best of the 24
-rotations of the cube group (each hand's own dense + keypoint cost after ``init_iterations`` LM iterations of
-those terms from every candidate, all candidates in one batch). No temporal term on the first frame.
+Initialisation of the first frame (no previous frame; ``init`` overrides it): mean shape, mean pose; each hand
+placed so that its middle-finger MCP projects onto the centroid of its segmentation, at the depth ``z = f L / l``
+where ``l`` is the mean image distance wrist -> detected fingertips and ``L`` the same 3-D distance of the
+mean-shape flat hand (a flat hand in the image plane gives the exact depth, a bent one is placed deeper; fallback:
+the other hand's depth, else 0.5 m); the global rotation is the best of the 24 rotations of the cube group (each
+hand's own dense + keypoint cost after ``init_iterations`` LM iterations of those terms from every candidate, all
+candidates in one batch). No temporal term on the first frame.
 """
 
 from __future__ import annotations
@@ -468,6 +469,8 @@ def track_batch(
         One :class:`FitResult` per sequence.
     """
     k = _check_k(K)
+    if inits is not None and len(inits) != len(net_outs):
+        raise ValueError(f"track_batch: {len(inits)} inits for {len(net_outs)} sequences")
     tr = tracker or Tracker(model, config)
     cfg = config
     dt = tr.dtype
@@ -490,11 +493,13 @@ def track_batch(
         live = [s for s in range(n_seq) if lengths[s] > t]
         obs = _stack([obs_all[s].take(slice(t, t + 1)) for s in live])
         if t == 0:
-            x0 = tr.initialise(obs, k)
-            if inits is not None:
-                for j, s in enumerate(live):
-                    if inits[s] is not None:
-                        x0[j] = torch.as_tensor(np.asarray(inits[s]), dtype=dt).reshape(-1)
+            given = [inits is not None and inits[s] is not None for s in live]
+            x0 = torch.zeros(len(live), 2 * N_HAND, dtype=dt)
+            if not all(given):
+                x0 = tr.initialise(obs, k)
+            for j, s in enumerate(live):
+                if given[j]:
+                    x0[j] = _init_vector(inits[s], dt)
             prev_t = None
         else:
             x0 = torch.stack([xs[s][t - 1] for s in live])
@@ -526,6 +531,13 @@ def track_batch(
             )
         )
     return results
+
+
+def _init_vector(init, dt: torch.dtype) -> Tensor:
+    v = torch.as_tensor(np.asarray(init, dtype=np.float64), dtype=dt).reshape(-1)
+    if v.numel() != 2 * N_HAND or not bool(torch.isfinite(v).all()):
+        raise ValueError(f"track: init must be {2 * N_HAND} finite numbers (split_params layout), got {v.numel()}")
+    return v
 
 
 def _stack(parts: list[Observations]) -> Observations:

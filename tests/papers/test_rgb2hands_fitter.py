@@ -1,0 +1,122 @@
+"""The chapter-5 fitter as a whole (thesis 5.3): every term on ground-truth observations tracks a short sequence."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from hands.data.motion import MotionConfig, default_camera, generate_motion
+from hands.metrics.alignment import align_two_hands_translation_scale
+from hands.models.two_hands import TwoHandModel
+from hands.papers.rgb2hands import energies as E
+from hands.papers.rgb2hands import fitter as F
+
+PX = 64
+
+
+@pytest.fixture(scope="module")
+def model():
+    return TwoHandModel(dtype=torch.float32)
+
+
+def _sequence(model, seed: int, n: int, regime: str = "tzionas"):
+    cam = default_camera().resized(PX, PX)
+    mo = generate_motion(seed, MotionConfig(regime=regime, n_frames=max(n, 2)))
+    arr = F.observation_arrays_from_truth(mo.vertices[:n], mo.keypoints[:n], cam.K, PX, PX, model)
+    truth = np.concatenate([mo.betas, mo.pose[0], mo.global_orient[0], mo.transl[0]], -1).reshape(-1)
+    return cam, mo, arr, truth
+
+
+@pytest.fixture(scope="module")
+def tracked(model):
+    cam, mo, arr, _ = _sequence(model, 0, 4)
+    return cam, mo, F.track_sequence(arr, cam.K, F.FitterConfig(), model)
+
+
+def test_full_fit_tracks_a_sequence_from_its_own_initialisation(tracked):
+    cam, mo, res = tracked
+    n = 4
+    assert res.keypoints3d.shape == (n, 2, 21, 3) and res.keypoints2d.shape == (n, 2, 21, 2)
+    assert res.betas.shape == (n, 2, 10) and res.pose.shape == (n, 2, 45)
+    assert res.global_orient.shape == (n, 2, 3) and res.transl.shape == (n, 2, 3)
+    assert res.runtime_ms.shape == (n,) and (res.runtime_ms > 0).all()
+    assert res.missed.dtype == bool and not res.missed.any()
+    assert np.isfinite(res.energy).all()
+    gt = mo.keypoints[:n]
+    aligned = align_two_hands_translation_scale(res.keypoints3d, gt)
+    err3 = np.linalg.norm(aligned - gt, axis=-1).mean((1, 2)) * 1e3
+    err2 = np.linalg.norm(res.keypoints2d - cam.project(gt), axis=-1).mean((1, 2))
+    print(f"full fit, aligned 3-D error per frame (mm): {np.round(err3, 1)}, 2-D (px): {np.round(err2, 2)}")
+    assert (err3 < 8.0).all(), err3
+    assert (err2 < 0.5).all(), err2
+
+
+def test_track_batch_solves_sequences_independently(model):
+    cfg = F.FitterConfig(iterations=4)
+    cam, _, a0, t0 = _sequence(model, 0, 3)
+    _, _, a1, t1 = _sequence(model, 1, 2)
+    tracker = F.Tracker(model, cfg)
+    both = F.track_batch([a0, a1], cam.K, cfg, model, inits=[t0, t1], tracker=tracker)
+    assert [len(r.energy) for r in both] == [3, 2]
+    for arr, init, res in ((a0, t0, both[0]), (a1, t1, both[1])):
+        alone = F.track_batch([arr], cam.K, cfg, model, inits=[init], tracker=tracker)[0]
+        np.testing.assert_allclose(res.keypoints3d, alone.keypoints3d, atol=2e-4)
+    assert not np.allclose(both[0].keypoints3d[:2], both[1].keypoints3d)
+
+
+def test_every_term_switches_its_residuals(model):
+    cam, mo, arr, truth = _sequence(model, 0, 1)
+    cfg = F.FitterConfig()
+    tr = F.Tracker(model, cfg)
+    names = ("seg_prob", "dense", "heat", "intra", "inter")
+    obs = E.prepare_observations(*[arr[k] for k in names], tr.features, tr.alpha)
+    x = torch.as_tensor(truth, dtype=torch.float32)[None]
+    boundary, overlap = tr._selections(x, obs, cam.K, cfg)
+    k = torch.as_tensor(cam.K, dtype=torch.float32)
+    full = tr.residual_fn(obs, k, cfg, x, boundary, overlap)(x).shape[1]
+    sizes = {
+        "use_dense": 4 * len(tr.vidx),
+        "use_sil": 2 * cfg.boundary_vertices,
+        "use_key": 24,
+        "use_intra": 2 * len(tr.vidx),
+        "use_inter": 1,
+        "use_overlap": cfg.overlap_pairs,
+        "use_scale": 2,
+        "use_temporal": 2 * E.N_HAND,
+    }
+    for name, size in sizes.items():
+        off = dataclasses.replace(cfg, **{name: False})
+        assert tr.residual_fn(obs, k, off, x, boundary, overlap)(x).shape[1] == full - size, name
+
+
+def test_recovery_inside_the_fitter(model):
+    cam, _, arr, truth = _sequence(model, 0, 1)
+    cfg = F.FitterConfig(iterations=0, use_sil=False, use_overlap=False)
+    tr = F.Tracker(model, cfg)
+    init = truth.copy().reshape(2, E.N_HAND)
+    mean = tr.pose_mean.double().numpy()
+    init[:, 10:55] = mean + 0.6  # 4.0 rad from the mean pose
+    res = F.track_sequence(arr, cam.K, cfg, model, init=init.reshape(-1))
+    dist = np.linalg.norm(res.pose[0] - mean, axis=-1)
+    np.testing.assert_allclose(dist, cfg.weights.t_r, rtol=1e-5)
+    off = F.track_sequence(arr, cam.K, dataclasses.replace(cfg, recovery=False), model, init=init.reshape(-1))
+    assert (np.linalg.norm(off.pose[0] - mean, axis=-1) > 3.9).all()
+
+
+def test_bad_input_is_one_clear_error(model):
+    cam, _, arr, truth = _sequence(model, 0, 1)
+    cfg = F.FitterConfig(iterations=1)
+    with pytest.raises(ValueError, match="K must be"):
+        F.track_sequence(arr, np.eye(4), cfg, model, init=truth)
+    with pytest.raises(ValueError, match="init must be"):
+        F.track_sequence(arr, cam.K, cfg, model, init=truth[:5])
+    with pytest.raises(ValueError, match="dtype"):
+        F.FitterConfig(dtype="float16")
+    with pytest.raises(ValueError, match="alpha"):
+        F.FitterConfig(alpha=-0.1)
+    bad = dict(arr, heat=arr["heat"][:, :6])
+    with pytest.raises(ValueError, match="heat"):
+        F.track_sequence(bad, cam.K, cfg, model, init=truth)
