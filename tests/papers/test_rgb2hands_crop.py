@@ -128,37 +128,52 @@ def test_crop_flip_round_trip_and_sampling():
 
 
 def test_detection_rule_on_true_maps(frames):
-    c = resolve_crop_config({})
+    c = resolve_crop_config({"det_nms_iou": 0.2})  # the fixture's box IoUs: tzionas 0.16, rgb2hands 0.25
     centre, size = gt_boxes(frames.keypoints2d)
     maps = detection_maps(centre, size, frames.size)
-    det = decode_detections(maps["heat"], maps["logsize"], maps["offset"], frames.size, c)
-    np.testing.assert_allclose(det.centre, centre, atol=1e-3)
-    np.testing.assert_allclose(det.size, size, rtol=1e-5)
-    np.testing.assert_allclose(det.score, 1.0)
-    # boxes overlapping by more than det_nms_iou are one hand (the rgb2hands frames have some), others are kept
+    det = decode_detections(maps, frames.size, c)
+    # boxes overlapping by more than det_nms_iou are one hand (the rgb2hands frames here), the others are kept
     sq = np.concatenate([centre - size[..., None] / 2, centre + size[..., None] / 2], axis=-1)
     merged = box_iou(sq[:, 0], sq[:, 1]) > c["det_nms_iou"]
+    assert merged.any() and not merged.all()
     np.testing.assert_array_equal(det.missed, merged)
     np.testing.assert_array_equal((det.status == SUPPRESSED).any(axis=1), merged)
+    found = det.detected
+    np.testing.assert_allclose(det.centre[found], centre[found], atol=1e-3)  # each box on its own side
+    np.testing.assert_allclose(det.size[found], size[found], rtol=1e-5)
+    np.testing.assert_allclose(det.score[found], 1.0)
+    assert np.isnan(det.centre[~found]).all()
     # a hand that is absent (no heat) is not detected, and its frame is missed
     absent = centre.copy()
     absent[0, 1] = np.nan
-    m2 = detection_maps(absent, size, frames.size)
-    d2 = decode_detections(m2["heat"], m2["logsize"], m2["offset"], frames.size, c)
-    assert d2.status[0, 1] == LOW_SCORE and d2.missed[0]
+    d2 = decode_detections(detection_maps(absent, size, frames.size), frames.size, c)
+    assert d2.status[0].tolist() == [DETECTED, LOW_SCORE] and d2.missed[0]
+    np.testing.assert_allclose(d2.centre[0, 0], centre[0, 0], atol=1e-3)
 
 
-def test_detection_rule_overlap_and_sanity():
-    c = resolve_crop_config({"det_nms_iou": 0.5, "det_max_size": 0.5})
+def test_detection_rule_overlap_sanity_handedness():
+    c = resolve_crop_config({"det_nms_iou": 0.5, "det_max_size": 0.7})
     hw = (64, 64)
-    centre = np.array([[[20.0, 30.0], [44.0, 30.0]], [[30.0, 30.0], [33.0, 31.0]], [[20.0, 20.0], [40.0, 40.0]]])
-    size = np.array([[16.0, 16.0], [16.0, 16.0], [16.0, 50.0]])
+    centre = np.array(
+        [
+            [[20.0, 30.0], [44.0, 30.0]],  # apart: both found
+            [[30.0, 30.0], [40.0, 30.0]],  # boxes of 40 px, IoU 0.6: one hand (the weaker left is dropped)
+            [[20.0, 20.0], [40.0, 40.0]],  # the right box is too large (50 px > 0.7 x 64)
+            [[30.0, 30.0], [31.0, 30.0]],  # the same cell: one peak, the other hand is not found at all
+            [[48.0, 30.0], [16.0, 30.0]],  # crossed hands: the side comes from the handedness, not the position
+        ]
+    )
+    size = np.array([[16.0, 16.0], [40.0, 40.0], [16.0, 50.0], [16.0, 16.0], [16.0, 16.0]])
     maps = detection_maps(centre, size, hw)
-    maps["heat"][1, 0] *= 0.9  # frame 1: the left peak is the weaker one
-    det = decode_detections(maps["heat"], maps["logsize"], maps["offset"], hw, c)
-    assert det.status[0].tolist() == [DETECTED, DETECTED] and not det.missed[0]
-    assert det.status[1].tolist() == [SUPPRESSED, DETECTED] and det.missed[1]
-    assert det.status[2].tolist() == [DETECTED, BAD_BOX] and det.missed[2]
+    maps["heat"][1] *= np.where(maps["left"][1] > 0.5, 0.9, 1.0)
+    det = decode_detections(maps, hw, c)
+    assert det.status.tolist() == [
+        [DETECTED, DETECTED], [SUPPRESSED, DETECTED], [DETECTED, BAD_BOX], [DETECTED, LOW_SCORE],
+        [DETECTED, DETECTED],
+    ]  # fmt: skip
+    np.testing.assert_array_equal(det.missed, [False, True, True, True, False])
+    np.testing.assert_allclose(det.centre[4], centre[4], atol=1e-3)
+    np.testing.assert_allclose(det.centre[1, 1], centre[1, 1], atol=1e-3)
 
 
 def test_config_errors():

@@ -7,23 +7,32 @@ hands. Frames without both boxes get no estimate ("missed frames", Table 5.2). H
 trained with Lightning on the same training frames as the proposed method, and named for what it is:
 
 1. **Hand detection** (:class:`HandDetectorNet`, OpenPose's role of giving a box per hand): a full-image CNN with
-   output stride :data:`DET_STRIDE` = 4 predicting, per hand (left, right), a centre heatmap, the log box size and
-   a sub-cell centre offset (CenterNet style: penalty-reduced focal loss on the heatmaps, L1 on size and offset at
-   the true centre cell). Ground-truth box of a hand = the tight box of its 21 projected keypoints (occluded ones
-   too: the box an annotator draws around the whole hand): centre = the box centre, size = its longer edge.
-   :func:`decode_detections` applies the detection rule, in this order:
+   output stride :data:`DET_STRIDE` = 4 predicting a hand-centre heatmap (one class: "a hand"), the log box size,
+   a sub-cell centre offset and a handedness score (the probability that the hand centred there is a left one),
+   CenterNet style: penalty-reduced focal loss on the heatmap; L1 on size and offset and binary cross-entropy on
+   handedness at each true centre cell. Ground-truth box of a hand = the tight box of its 21 projected keypoints
+   (occluded ones too: the box an annotator draws around the whole hand): centre = the box centre, size = its
+   longer edge. :func:`decode_detections` applies the detection rule:
 
-   * *confidence*: the heatmap's peak must reach ``det_conf`` (else status :data:`LOW_SCORE`);
-   * *sanity*: the centre inside the image and the size within ``[det_min_size, det_max_size]`` x the image's
-     longer edge (else :data:`BAD_BOX`);
+   * *candidates*: the local maxima (3 x 3) of the heatmap that reach ``det_conf``, the ``det_candidates``
+     strongest;
+   * *sanity*: a candidate's centre must lie inside the image and its size within
+     ``[det_min_size, det_max_size]`` x the image's longer edge, else it is dropped;
    * *non-maximum suppression*: a single-hand detector has no notion of two hands in one place; as in any
-     detector's class-agnostic NMS, when the two hands' boxes (squares of the detected size) overlap with an
-     IoU above ``det_nms_iou`` they are taken for one hand and the lower-scoring one is dropped
-     (:data:`SUPPRESSED`). For two boxes of equal size this means centres closer than about a third of the
-     size (IoU 0.5). This is the documented form of the failure the thesis reports for strongly overlapping
-     hands; the learned detector fails where it fails on top of it (low peaks on occluded hands).
+     detector, boxes (squares of the detected size) overlapping a stronger kept box with an IoU above
+     ``det_nms_iou`` are taken for the same hand and dropped. For two boxes of equal size this means centres
+     closer than about a third of the size (IoU 0.5). When two hands overlap strongly their heatmap peaks also
+     merge into one; either way one hand is lost. This is the documented form of the failure the thesis reports
+     for strongly overlapping hands; the learned detector fails where it fails on top of it (no peak on an
+     occluded hand, a spurious peak elsewhere);
+   * *handedness*: of the (at most two) strongest kept boxes, the one with the larger left score is the left hand;
+     a single box goes to the side its score says (``>= 0.5``: left).
 
-   A frame is *missed* when either hand is not detected.
+   A side without a box gets status :data:`SUPPRESSED` (a candidate was suppressed), else :data:`BAD_BOX` (one
+   failed the sanity check), else :data:`LOW_SCORE` (no further peak reached ``det_conf``). A frame is *missed*
+   when either hand is not detected. (One heatmap per side instead was tried first: both peaks then often fell on
+   the same hand -- the two hands are mirror images and here there is no arm or body to tell them apart --
+   which made 30 % of the little-overlap frames missed.)
 
 2. **Crops** (:func:`extract_crops`): a square of side ``crop_scale`` x the box size around the box centre,
    bilinearly resampled to ``crop_px`` x ``crop_px``; LEFT crops are flipped horizontally so that every crop looks
@@ -34,9 +43,13 @@ trained with Lightning on the same training frames as the proposed method, and n
    and ``crop_jitter_scale`` (log-normal), so the crop networks see the offsets a detector makes.
 
 3. **Crop 2-D heatmaps (OpenPose style)** (:class:`CropHeatmapNet`): a small encoder-decoder on the crop predicting
-   21 keypoint heatmaps at stride :data:`KP_STRIDE` = 2 (MSE to Gaussians of radius ``kp_sigma`` output cells, all
-   keypoints, occluded ones too); each keypoint independently = the heatmap's arg-max refined by the centroid of
-   its 3 x 3 neighbourhood, mapped back to the full image (unflipped for the left hand). No 3-D output (NaN).
+   21 keypoint heatmaps at stride :data:`KP_STRIDE` = 2, all keypoints, occluded ones too. Loss: KL divergence
+   (cross-entropy minus the target's entropy, 0 when perfect) of each heatmap's spatial softmax from a Gaussian of
+   radius ``kp_sigma`` output cells normalised to sum 1
+   (OpenPose regresses the Gaussians with an L2 loss; with a few hundred steps that collapsed to near-zero maps
+   here, the softmax form does not). Each keypoint independently = the arg-max of its softmax refined by the
+   centroid of the 3 x 3 neighbourhood, mapped back to the full image (unflipped for the left hand). No 3-D output
+   (NaN).
 
 4. **Crop MANO regression (Boukhayma et al. style)** (:class:`CropManoNet`): an encoder on the crop regressing a
    RIGHT hand's MANO-format parameters -- ``betas`` (K), the 45-d articulation (axis-angle, around the training
@@ -89,6 +102,7 @@ __all__ = [
     "BAD_BOX",
     "CROP_DEFAULTS",
     "DETECTED",
+    "DETECTION_MAPS",
     "DET_STRIDE",
     "KP_STRIDE",
     "LOW_SCORE",
@@ -126,6 +140,7 @@ CROP_DEFAULTS: dict[str, Any] = {
     "det_lr": 2e-3,  # Adam learning rate (half-cosine decay to 0 over the steps, for every network)
     "det_conf": 0.3,  # heatmap peak (sigmoid) a hand needs to be detected
     "det_nms_iou": 0.5,  # two boxes overlapping more than this are one hand (the weaker is dropped)
+    "det_candidates": 4,  # heatmap peaks considered per frame
     "det_min_size": 0.03,  # sanity: box size >= this x the image's longer edge
     "det_max_size": 0.9,  # sanity: box size <= this x the image's longer edge
     # crops
@@ -165,6 +180,8 @@ def resolve_crop_config(config: dict[str, Any] | None) -> dict[str, Any]:
     c = {**copy.deepcopy(CROP_DEFAULTS), **config}
     if int(c["crop_px"]) != c["crop_px"] or c["crop_px"] < 16 or c["crop_px"] % 8:
         raise ValueError(f"crop baselines: crop_px must be a multiple of 8 and >= 16, got {c['crop_px']!r}")
+    if int(c["det_candidates"]) != c["det_candidates"] or c["det_candidates"] < 2:
+        raise ValueError(f"crop baselines: det_candidates must be an integer >= 2, got {c['det_candidates']!r}")
     for key in ("det_steps", "det_batch", "kp_steps", "kp_batch", "mano_steps", "mano_batch"):
         if int(c[key]) != c[key] or c[key] < 1:
             raise ValueError(f"crop baselines: {key} must be a positive integer, got {c[key]!r}")
@@ -266,11 +283,11 @@ def _block(cin: int, cout: int, stride: int = 1, dilation: int = 1) -> nn.Sequen
 
 
 class HandDetectorNet(nn.Module):
-    """Full-image hand detector: ``(B, 3, H, W)`` normalised RGB -> ``(B, 8, H/4, W/4)``.
+    """Full-image hand detector: ``(B, 3, H, W)`` normalised RGB -> ``(B, 5, H/4, W/4)``.
 
-    Output channels: ``[heat_left, heat_right]`` logits, ``[logsize_left, logsize_right]`` (log of the box size over
-    the image's longer edge), ``[du_left, dv_left, du_right, dv_right]`` (centre offset in cells from the cell:
-    centre = ``DET_STRIDE (cell + offset)``). Two stride-2 layers, then dilated 3 x 3 layers (dilation 2, 4) for a
+    Output channels: ``heat`` logit, ``logsize`` (log of the box size over the image's longer edge), ``du, dv``
+    (centre offset in cells from the cell: centre = ``DET_STRIDE (cell + offset)``), ``left`` logit
+    (handedness). Two stride-2 layers, then dilated 3 x 3 layers (dilation 2, 4) for a
     receptive field of ~90 pixels.
 
     Args:
@@ -284,18 +301,28 @@ class HandDetectorNet(nn.Module):
             _block(3, w, 2), _block(w, 2 * w, 2), _block(2 * w, 2 * w), _block(2 * w, 2 * w, dilation=2),
             _block(2 * w, 2 * w, dilation=4),
         )  # fmt: skip
-        self.head = nn.Conv2d(2 * w, 8, 1)
+        self.head = nn.Conv2d(2 * w, 5, 1)
         with torch.no_grad():
             self.head.bias.zero_()
-            self.head.bias[:2] = -2.2  # initial peak probability ~0.1 (focal-loss practice)
-            self.head.bias[2:4] = math.log(0.2)
+            self.head.bias[0] = -2.2  # initial peak probability ~0.1 (focal-loss practice)
+            self.head.bias[1] = math.log(0.2)
 
     def forward(self, x: Tensor) -> Tensor:
         return self.head(self.body(x))
 
+    def maps(self, x: Tensor) -> dict[str, Tensor]:
+        """The decoder's inputs (:func:`decode_detections`): ``heat``, ``logsize``, ``offset``, ``left``."""
+        out = self(x)
+        return {
+            "heat": torch.sigmoid(out[:, 0]),
+            "logsize": out[:, 1],
+            "offset": out[:, 2:4],
+            "left": torch.sigmoid(out[:, 4]),
+        }
+
 
 class CropHeatmapNet(nn.Module):
-    """Crop keypoint detector: ``(B, 3, C, C)`` -> ``(B, 21, C/2, C/2)`` heatmaps (peak ~1 at a keypoint).
+    """Crop keypoint detector: ``(B, 3, C, C)`` -> ``(B, 21, C/2, C/2)`` heatmap logits (spatial softmax).
 
     Encoder ``C -> C/2 -> C/4`` (dilated at ``C/4``), bilinear up to ``C/2`` joined with the ``C/2`` features.
     """
@@ -390,9 +417,10 @@ class Detections:
     """Decoded hand boxes of ``B`` frames (hands: 0 = left, 1 = right).
 
     Attributes:
-        centre: ``(B, 2, 2)`` pixels.
-        size: ``(B, 2)`` pixels (box edge: the tight keypoint box's longer edge, as the training boxes).
-        score: ``(B, 2)`` heatmap peak in ``[0, 1]``.
+        centre: ``(B, 2, 2)`` pixels (NaN where a side has no box).
+        size: ``(B, 2)`` pixels (box edge: the tight keypoint box's longer edge, as the training boxes; NaN where
+            a side has no box).
+        score: ``(B, 2)`` heatmap peak in ``[0, 1]`` (0 where a side has no box).
         status: ``(B, 2)`` int8, :data:`DETECTED`, :data:`LOW_SCORE`, :data:`BAD_BOX` or :data:`SUPPRESSED`.
     """
 
@@ -413,6 +441,7 @@ class Detections:
 
 
 def _square_iou(c1: np.ndarray, s1: np.ndarray, c2: np.ndarray, s2: np.ndarray) -> np.ndarray:
+    """IoU of axis-aligned squares (centres ``(..., 2)``, edges ``(...)``)."""
     lo = np.maximum(c1 - s1[..., None] / 2, c2 - s2[..., None] / 2)
     hi = np.minimum(c1 + s1[..., None] / 2, c2 + s2[..., None] / 2)
     inter = np.clip(hi - lo, 0, None).prod(axis=-1)
@@ -420,49 +449,64 @@ def _square_iou(c1: np.ndarray, s1: np.ndarray, c2: np.ndarray, s2: np.ndarray) 
     return np.where(union > 0, inter / np.where(union > 0, union, 1.0), 0.0)
 
 
-def decode_detections(
-    heat: np.ndarray, logsize: np.ndarray, offset: np.ndarray, image_hw: tuple[int, int], config: dict[str, Any]
-) -> Detections:
+DETECTION_MAPS = ("heat", "logsize", "offset", "left")
+
+
+def decode_detections(maps: dict[str, np.ndarray], image_hw: tuple[int, int], config: dict[str, Any]) -> Detections:
     """The detection rule (module docstring, item 1) on detector outputs.
 
     Args:
-        heat: ``(B, 2, h, w)`` probabilities in ``[0, 1]`` (sigmoid of the logits), ``h = H / DET_STRIDE``.
-        logsize: ``(B, 2, h, w)`` log(box size / longer image edge).
-        offset: ``(B, 2, 2, h, w)`` centre offsets ``(du, dv)`` in cells.
+        maps: ``heat (B, h, w)`` hand-centre probability in ``[0, 1]`` (``h = ceil(H / DET_STRIDE)``),
+            ``logsize (B, h, w)`` log(box size / longer image edge), ``offset (B, 2, h, w)`` centre offset
+            ``(du, dv)`` in cells, ``left (B, h, w)`` probability that the hand centred there is a left hand.
         image_hw: ``(H, W)`` of the image.
-        config: resolved config (``det_conf``, ``det_nms_iou``, ``det_min_size``, ``det_max_size``).
+        config: resolved config (``det_conf``, ``det_nms_iou``, ``det_min_size``, ``det_max_size``,
+            ``det_candidates``).
 
     Returns:
-        :class:`Detections`.
+        :class:`Detections` (a side without a box has NaN centre and size, score 0).
     """
-    heat, logsize, offset = (np.asarray(a, dtype=np.float64) for a in (heat, logsize, offset))
-    b, n, h, w = heat.shape
-    if n != 2 or logsize.shape != heat.shape or offset.shape != (b, 2, 2, h, w):
-        raise ValueError(
-            f"decode_detections: need heat/logsize (B, 2, h, w), offset (B, 2, 2, h, w); got {heat.shape}, "
-            f"{logsize.shape}, {offset.shape}"
-        )
+    heat, logsize, offset, left = (np.asarray(maps[k], dtype=np.float64) for k in DETECTION_MAPS)
+    if heat.ndim != 3 or logsize.shape != heat.shape or left.shape != heat.shape:
+        raise ValueError(f"decode_detections: heat/logsize/left must be (B, h, w), got {heat.shape}, {logsize.shape}")
+    b, h, w = heat.shape
+    if offset.shape != (b, 2, h, w):
+        raise ValueError(f"decode_detections: offset must be {(b, 2, h, w)}, got {offset.shape}")
     H, W = image_hw  # noqa: N806
     edge = float(max(H, W))
-    flat = heat.reshape(b, 2, -1)
-    idx = flat.argmax(axis=-1)  # (B, 2)
-    score = np.take_along_axis(flat, idx[..., None], -1)[..., 0]
-    i, j = idx // w, idx % w
-    bi, hi = np.meshgrid(np.arange(b), np.arange(2), indexing="ij")
-    du, dv = offset[bi, hi, 0, i, j], offset[bi, hi, 1, i, j]
-    centre = np.stack([(j + du) * DET_STRIDE, (i + dv) * DET_STRIDE], axis=-1)
-    size = np.exp(logsize[bi, hi, i, j]) * edge
+    pad = np.pad(heat, ((0, 0), (1, 1), (1, 1)), constant_values=-np.inf)
+    windows = np.lib.stride_tricks.sliding_window_view(pad, (3, 3), axis=(1, 2))
+    peak = (heat >= windows.max(axis=(-1, -2))) & (heat >= config["det_conf"])
+    centre = np.full((b, 2, 2), np.nan)
+    size = np.full((b, 2), np.nan)
+    score = np.zeros((b, 2))
     status = np.full((b, 2), DETECTED, dtype=np.int8)
-    status[score < config["det_conf"]] = LOW_SCORE
-    inside = (centre[..., 0] >= -0.5) & (centre[..., 0] <= W - 0.5) & (centre[..., 1] >= -0.5)
-    inside &= centre[..., 1] <= H - 0.5
-    sane = inside & (size >= config["det_min_size"] * edge) & (size <= config["det_max_size"] * edge)
-    status[(status == DETECTED) & ~sane] = BAD_BOX
-    both = (status == DETECTED).all(axis=1)
-    iou = _square_iou(centre[:, 0], size[:, 0], centre[:, 1], size[:, 1])
-    merge = both & (iou > config["det_nms_iou"])
-    weaker = np.where(score[:, 0] < score[:, 1], 0, 1)
-    status[np.flatnonzero(merge), weaker[merge]] = SUPPRESSED
+    for f in range(b):
+        ii, jj = np.nonzero(peak[f])
+        order = np.argsort(-heat[f, ii, jj], kind="stable")[: int(config["det_candidates"])]
+        ii, jj = ii[order], jj[order]
+        cen = np.stack([(jj + offset[f, 0, ii, jj]) * DET_STRIDE, (ii + offset[f, 1, ii, jj]) * DET_STRIDE], -1)
+        siz = np.exp(logsize[f, ii, jj]) * edge
+        inside = (cen >= -0.5).all(-1) & (cen[:, 0] <= W - 0.5) & (cen[:, 1] <= H - 0.5)
+        sane = inside & (siz >= config["det_min_size"] * edge) & (siz <= config["det_max_size"] * edge)
+        bad = bool((~sane).any())
+        kept: list[int] = []
+        suppressed = False
+        for c in np.flatnonzero(sane):  # greedy NMS, strongest first
+            if any(_square_iou(cen[c], siz[c], cen[k], siz[k]) > config["det_nms_iou"] for k in kept):
+                suppressed = True
+                continue
+            kept.append(int(c))
+        kept = kept[:2]
+        if len(kept) == 2:  # the more left-looking box is the left hand
+            p = left[f, ii[kept], jj[kept]]
+            sides = [0, 1] if p[0] >= p[1] else [1, 0]
+        else:
+            sides = [0 if left[f, ii[k], jj[k]] >= 0.5 else 1 for k in kept]
+        for side, k in zip(sides, kept, strict=True):
+            centre[f, side], size[f, side], score[f, side] = cen[k], siz[k], heat[f, ii[k], jj[k]]
+        for side in {0, 1} - set(sides):
+            status[f, side] = SUPPRESSED if suppressed else BAD_BOX if bad else LOW_SCORE
     return Detections(centre=centre, size=size, score=score, status=status)
 
 
@@ -471,16 +515,18 @@ def detection_maps(
 ) -> dict[str, np.ndarray]:
     """Detector targets (= a perfect detector's output) for known boxes.
 
-    The heatmap of a hand is a Gaussian of radius ``sigma_cells`` centred on the cell nearest its centre (peak
-    exactly 1 there); ``logsize`` is the hand's log size everywhere; ``offset`` is ``centre / DET_STRIDE - cell``
-    everywhere. A hand whose centre or size is NaN (absent) gets an all-zero heatmap.
+    Each hand contributes a Gaussian of radius ``sigma_cells`` centred on the cell nearest its centre (peak exactly
+    1 there); ``heat`` is the larger of the two. ``logsize``, ``offset`` (``centre / DET_STRIDE - cell``) and
+    ``left`` (1 for the left hand) are those of the hand whose Gaussian is larger at the cell. A hand whose centre
+    or size is NaN (absent) contributes nothing.
 
     Args:
         centre: ``(B, 2, 2)`` pixels; ``size``: ``(B, 2)`` pixels; ``image_hw``: ``(H, W)``.
 
     Returns:
-        ``heat (B, 2, h, w)``, ``logsize (B, 2, h, w)``, ``offset (B, 2, 2, h, w)`` float32 and the centre cell
-        ``cell (B, 2, 2)`` int64 ``(i, j)`` (clipped into the map), ``present (B, 2)`` bool.
+        float32 ``heat (B, h, w)``, ``logsize (B, h, w)``, ``offset (B, 2, h, w)``, ``left (B, h, w)``; per hand
+        the training targets ``cell (B, 2, 2)`` int64 ``(i, j)`` of its centre (clipped into the map),
+        ``hand_logsize (B, 2)``, ``hand_offset (B, 2, 2)`` float32 and ``present (B, 2)`` bool.
     """
     H, W = image_hw  # noqa: N806
     h, w = -(-H // DET_STRIDE), -(-W // DET_STRIDE)
@@ -492,16 +538,23 @@ def detection_maps(
     ci = np.clip(np.rint(g[..., 1]), 0, h - 1).astype(np.int64)
     ii, jj = np.arange(h)[:, None], np.arange(w)[None, :]
     d2 = (ii - ci[..., None, None]) ** 2 + (jj - cj[..., None, None]) ** 2
-    heat = np.exp(-d2 / (2.0 * sigma_cells**2)) * present[..., None, None]
-    logsize = np.broadcast_to(np.log(np.where(present, size, 1.0) / max(H, W))[..., None, None], heat.shape)
-    off_u = g[..., 0, None, None] - jj
-    off_v = g[..., 1, None, None] - ii
-    offset = np.stack([np.broadcast_to(off_u, heat.shape), np.broadcast_to(off_v, heat.shape)], axis=2)
+    gauss = np.exp(-d2 / (2.0 * sigma_cells**2)) * present[..., None, None]  # (B, 2, h, w)
+    owner = np.argmax(gauss, axis=1)  # (B, h, w): 0 where the left Gaussian is at least as large
+    logs = np.log(np.where(present, size, 1.0) / max(H, W))  # (B, 2)
+    du = np.broadcast_to(g[..., 0, None, None] - jj, gauss.shape)
+    dv = np.broadcast_to(g[..., 1, None, None] - ii, gauss.shape)
+    off = np.stack([du, dv], axis=2)  # (B, 2, 2, h, w)
+    pick = owner[:, None]  # (B, 1, h, w)
+    logsize = np.take_along_axis(np.broadcast_to(logs[..., None, None], gauss.shape), pick, 1)[:, 0]
+    offset = np.take_along_axis(off, pick[:, :, None], 1)[:, 0]
     return {
-        "heat": heat.astype(np.float32),
-        "logsize": np.ascontiguousarray(logsize, dtype=np.float32),
+        "heat": gauss.max(axis=1).astype(np.float32),
+        "logsize": logsize.astype(np.float32),
         "offset": offset.astype(np.float32),
+        "left": (owner == 0).astype(np.float32),
         "cell": np.stack([ci, cj], axis=-1),
+        "hand_logsize": logs.astype(np.float32),
+        "hand_offset": (g - np.stack([cj, ci], axis=-1)).astype(np.float32),
         "present": present,
     }
 
@@ -638,19 +691,18 @@ class _DetectorModule(_Module):
     def terms(self, batch: dict[str, Tensor]) -> dict[str, Tensor]:
         out = self.net(batch["image"])
         b = out.shape[0]
-        heat = _focal(out[:, :2], batch["heat"])
-        cell, present = batch["cell"], batch["present"]
+        heat = _focal(out[:, 0], batch["heat"])
+        cell, present = batch["cell"], batch["present"].float()
         bi = torch.arange(b, device=out.device)[:, None].expand(b, 2)
-        hi = torch.arange(2, device=out.device)[None, :].expand(b, 2)
         ci, cj = cell[..., 0], cell[..., 1]
-        ls = out[:, 2:4][bi, hi, ci, cj]
-        off = out[:, 4:8].reshape(b, 2, 2, *out.shape[-2:])[bi, hi, :, ci, cj]  # (B, 2, 2)
-        ls_t = batch["logsize"][bi, hi, ci, cj]
-        off_t = batch["offset"][bi, hi, :, ci, cj]
+        at = out.permute(0, 2, 3, 1)[bi, ci, cj]  # (B, 2 hands, 5 channels) at each hand's centre cell
         n = present.sum().clamp_min(1)
-        size = ((ls - ls_t).abs() * present).sum() / n
-        offset = ((off - off_t).abs().sum(-1) * present).sum() / n
-        return {"heat": heat, "size": size, "offset": offset, "loss": heat + size + offset}
+        size = ((at[..., 1] - batch["hand_logsize"]).abs() * present).sum() / n
+        offset = ((at[..., 2:4] - batch["hand_offset"]).abs().sum(-1) * present).sum() / n
+        is_left = torch.tensor([1.0, 0.0], device=out.device).expand(b, 2)
+        hand = (F.binary_cross_entropy_with_logits(at[..., 4], is_left, reduction="none") * present).sum() / n
+        loss = heat + size + offset + hand
+        return {"heat": heat, "size": size, "offset": offset, "handedness": hand, "loss": loss}
 
 
 class _KeypointModule(_Module):
@@ -661,18 +713,20 @@ class _KeypointModule(_Module):
         self.sigma = float(sigma)
 
     def terms(self, batch: dict[str, Tensor]) -> dict[str, Tensor]:
-        heat = self.net(batch["crop"])
-        h, w = heat.shape[-2:]
+        logits = self.net(batch["crop"])
+        b, k, h, w = logits.shape
         g = batch["kp_crop"] / KP_STRIDE  # (B, 21, 2) cells (u, v)
-        jj = torch.arange(w, device=heat.device, dtype=heat.dtype)
-        ii = torch.arange(h, device=heat.device, dtype=heat.dtype)
+        jj = torch.arange(w, device=logits.device, dtype=logits.dtype)
+        ii = torch.arange(h, device=logits.device, dtype=logits.dtype)
         gu = torch.exp(-((jj - g[..., 0:1]) ** 2) / (2 * self.sigma**2))  # (B, 21, w)
         gv = torch.exp(-((ii - g[..., 1:2]) ** 2) / (2 * self.sigma**2))  # (B, 21, h)
-        target = gv[..., :, None] * gu[..., None, :]
-        mse = ((heat - target) ** 2).sum(dim=(-1, -2)).mean()
+        target = (gv[..., :, None] * gu[..., None, :]).reshape(b, k, -1)
+        target = target / target.sum(-1, keepdim=True).clamp_min(1e-12)  # a keypoint outside the crop: ~0 weight
+        logp = torch.log_softmax(logits.reshape(b, k, -1), dim=-1)
+        kl = (torch.xlogy(target, target) - target * logp).sum(-1).mean()  # cross-entropy minus target entropy
         with torch.no_grad():
-            err = (decode_heatmaps(heat) - batch["kp_crop"]).norm(dim=-1).mean()
-        return {"mse": mse, "err_px": err, "loss": mse}
+            err = (decode_heatmaps(logp.exp().reshape(b, k, h, w)) - batch["kp_crop"]).norm(dim=-1).mean()
+        return {"kl": kl, "err_px": err, "loss": kl}
 
 
 class _ManoModule(_Module):
@@ -751,12 +805,8 @@ class CropBaselines:
     @torch.inference_mode()
     def detect(self, rgb: np.ndarray) -> Detections:
         """Hand boxes of ``(B, H, W, 3)`` uint8 frames (:func:`decode_detections`)."""
-        out = self.detector.eval()(_normalise_rgb(rgb))
-        b, _, h, w = out.shape
-        return decode_detections(
-            torch.sigmoid(out[:, :2]).numpy(), out[:, 2:4].numpy(), out[:, 4:8].reshape(b, 2, 2, h, w).numpy(),
-            tuple(rgb.shape[1:3]), self.config,
-        )  # fmt: skip
+        maps = self.detector.eval().maps(_normalise_rgb(rgb))
+        return decode_detections({k: v.numpy() for k, v in maps.items()}, tuple(rgb.shape[1:3]), self.config)
 
     def crop_boxes(self, det: Detections) -> np.ndarray:
         """``(B, 2, 3)`` crop squares ``(cu, cv, side)`` of detections (side = ``crop_scale`` x size)."""
@@ -809,7 +859,8 @@ class CropBaselines:
             box_t = torch.as_tensor(box, dtype=torch.float32)
             crops = extract_crops(_normalise_rgb(frames.rgb[t : t + 1]).expand(2, -1, -1, -1), box_t, flip, cp)
             t2 = time.perf_counter()
-            ab = decode_heatmaps(self.keypoints(crops))
+            logits = self.keypoints(crops)
+            ab = decode_heatmaps(torch.softmax(logits.flatten(2), dim=-1).reshape(logits.shape))
             kp2_h[t] = crop_to_image(ab, box_t, flip, cp).numpy()
             t3 = time.perf_counter()
             out = self.mano(crops)
