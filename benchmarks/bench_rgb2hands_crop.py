@@ -102,13 +102,15 @@ def main() -> None:
         with quiet_training():
             model = crop.train_crop_baselines(config, {"train": train}, trainer)
         total = sum(model.train_seconds.values())
+        cpu = sum(model.train_cpu_seconds.values())
         for k, s in model.train_seconds.items():
             h = model.history[k]
             print(
-                f"train {k:5s}: {config[k + '_steps']} steps {s:6.1f} s ({s / total:.0%}); "
-                f"loss first 10 {np.mean(h[:10]):.3f} -> last 10 {np.mean(h[-10:]):.3f}"
+                f"train {k:5s}: {config[k + '_steps']} steps {s:6.1f} s wall, {model.train_cpu_seconds[k]:6.1f} s "
+                f"CPU ({model.train_cpu_seconds[k] / cpu:.0%}); loss first 10 {np.mean(h[:10]):.3f} -> last 10 "
+                f"{np.mean(h[-10:]):.3f}"
             )
-        print(f"train total: {total:.1f} s")
+        print(f"train total: {total:.1f} s wall, {cpu:.1f} s CPU (one thread)")
         j = list(INTERIOR_14)
         for reg, fr in tests.items():
             out = model.predict(fr)

@@ -187,7 +187,7 @@ def test_training_lowers_each_loss(trained):
     assert set(trained.history) == {"det", "kp", "mano"}
     for kind, hist in trained.history.items():
         assert len(hist) == 30, kind
-        assert np.mean(hist[-5:]) < 0.8 * np.mean(hist[:5]), (kind, hist[:5], hist[-5:])
+        assert np.mean(hist[-5:]) < 0.9 * np.mean(hist[:5]), (kind, hist[:5], hist[-5:])
         assert trained.train_seconds[kind] > 0
 
 

@@ -135,10 +135,10 @@ DETECTED, LOW_SCORE, BAD_BOX, SUPPRESSED = 0, 1, 2, 3  # detection status per ha
 CROP_DEFAULTS: dict[str, Any] = {
     # hand detector (full image)
     "det_width": 16,  # channels of the first layer (then 2x, 2x)
-    "det_steps": 300,  # optimiser steps
+    "det_steps": 900,  # optimiser steps
     "det_batch": 16,  # frames per step
     "det_lr": 2e-3,  # Adam learning rate (half-cosine decay to 0 over the steps, for every network)
-    "det_conf": 0.3,  # heatmap peak (sigmoid) a hand needs to be detected
+    "det_conf": 0.2,  # heatmap peak (sigmoid) a hand needs to be detected
     "det_nms_iou": 0.5,  # two boxes overlapping more than this are one hand (the weaker is dropped)
     "det_candidates": 4,  # heatmap peaks considered per frame
     "det_min_size": 0.03,  # sanity: box size >= this x the image's longer edge
@@ -150,13 +150,13 @@ CROP_DEFAULTS: dict[str, Any] = {
     "crop_jitter_scale": 0.08,  # training crops: size x exp(N(0, this))
     # crop 2-D heatmap detector (OpenPose style)
     "kp_width": 16,
-    "kp_steps": 300,
+    "kp_steps": 500,
     "kp_batch": 32,  # crops per step
     "kp_lr": 2e-3,
     "kp_sigma": 1.0,  # Gaussian radius of the target heatmaps, output cells (= 2 crop pixels)
     # crop MANO regression (Boukhayma et al. style)
     "mano_width": 16,
-    "mano_steps": 300,
+    "mano_steps": 900,
     "mano_batch": 32,
     "mano_lr": 1e-3,
     "w_2d": 1.0,  # weight of e_2d (percent of the crop edge)
@@ -287,7 +287,10 @@ class HandDetectorNet(nn.Module):
 
     Output channels: ``heat`` logit, ``logsize`` (log of the box size over the image's longer edge), ``du, dv``
     (centre offset in cells from the cell: centre = ``DET_STRIDE (cell + offset)``), ``left`` logit
-    (handedness). Two stride-2 layers, then dilated 3 x 3 layers (dilation 2, 4) for a
+    (handedness). The input gets the pixel position as two extra channels (``u, v`` scaled to ``[-1, 1]``,
+    CoordConv, Liu et al. 2018), so that the detector can learn where each hand usually is (a person's right hand on
+    the image's left): the cue OpenPose takes from the body skeleton, which these frames do not show. Two stride-2
+    layers, then dilated 3 x 3 layers (dilation 2, 4) for a
     receptive field of ~90 pixels.
 
     Args:
@@ -298,7 +301,7 @@ class HandDetectorNet(nn.Module):
         super().__init__()
         w = int(width)
         self.body = nn.Sequential(
-            _block(3, w, 2), _block(w, 2 * w, 2), _block(2 * w, 2 * w), _block(2 * w, 2 * w, dilation=2),
+            _block(5, w, 2), _block(w, 2 * w, 2), _block(2 * w, 2 * w), _block(2 * w, 2 * w, dilation=2),
             _block(2 * w, 2 * w, dilation=4),
         )  # fmt: skip
         self.head = nn.Conv2d(2 * w, 5, 1)
@@ -308,7 +311,11 @@ class HandDetectorNet(nn.Module):
             self.head.bias[1] = math.log(0.2)
 
     def forward(self, x: Tensor) -> Tensor:
-        return self.head(self.body(x))
+        b, _, h, w = x.shape
+        v = torch.linspace(-1.0, 1.0, h, dtype=x.dtype, device=x.device)[:, None].expand(h, w)
+        u = torch.linspace(-1.0, 1.0, w, dtype=x.dtype, device=x.device)[None, :].expand(h, w)
+        coords = torch.stack([u, v])[None].expand(b, -1, -1, -1)
+        return self.head(self.body(torch.cat([x, coords], dim=1)))
 
     def maps(self, x: Tensor) -> dict[str, Tensor]:
         """The decoder's inputs (:func:`decode_detections`): ``heat``, ``logsize``, ``offset``, ``left``."""
@@ -324,7 +331,8 @@ class HandDetectorNet(nn.Module):
 class CropHeatmapNet(nn.Module):
     """Crop keypoint detector: ``(B, 3, C, C)`` -> ``(B, 21, C/2, C/2)`` heatmap logits (spatial softmax).
 
-    Encoder ``C -> C/2 -> C/4`` (dilated at ``C/4``), bilinear up to ``C/2`` joined with the ``C/2`` features.
+    Encoder ``C -> C/2 -> C/4`` (dilated at ``C/4``), bilinear up to ``C/2``, reduced by a 1 x 1 convolution and
+    added to the ``C/2`` features, one 3 x 3 layer, a 1 x 1 head.
     """
 
     def __init__(self, width: int = 16, n_keypoints: int = 21) -> None:
@@ -333,14 +341,15 @@ class CropHeatmapNet(nn.Module):
         self.e1 = _block(3, w)
         self.e2 = nn.Sequential(_block(w, 2 * w, 2), _block(2 * w, 2 * w))
         self.e3 = nn.Sequential(_block(2 * w, 4 * w, 2), _block(4 * w, 4 * w, dilation=2))
-        self.d = _block(6 * w, 2 * w)
+        self.lateral = nn.Conv2d(4 * w, 2 * w, 1)
+        self.d = _block(2 * w, 2 * w)
         self.head = nn.Conv2d(2 * w, n_keypoints, 1)
 
     def forward(self, x: Tensor) -> Tensor:
         f2 = self.e2(self.e1(x))
         f3 = self.e3(f2)
         up = F.interpolate(f3, size=f2.shape[-2:], mode="bilinear", align_corners=False)
-        return self.head(self.d(torch.cat([f2, up], dim=1)))
+        return self.head(self.d(f2 + self.lateral(up)))
 
 
 class CropManoNet(nn.Module):
@@ -792,6 +801,7 @@ class CropBaselines:
         hand: the built-in right hand (float32).
         history: per network (``"det"``, ``"kp"``, ``"mano"``) the training loss of every step.
         train_seconds: per network, wall time of its ``trainer.fit``.
+        train_cpu_seconds: per network, CPU time of the process during its ``trainer.fit`` (all threads).
     """
 
     config: dict[str, Any]
@@ -801,6 +811,7 @@ class CropBaselines:
     hand: nn.Module
     history: dict[str, list[float]] = field(default_factory=dict)
     train_seconds: dict[str, float] = field(default_factory=dict)
+    train_cpu_seconds: dict[str, float] = field(default_factory=dict)
 
     @torch.inference_mode()
     def detect(self, rgb: np.ndarray) -> Detections:
@@ -938,15 +949,16 @@ def train_crop_baselines(
         "kp": _KeypointModule(kp_net, c["kp_lr"], c["kp_steps"], c["kp_sigma"]),
         "mano": _ManoModule(mano_net, c["mano_lr"], c["mano_steps"], hand, c),
     }
-    history, seconds = {}, {}
+    history, seconds, cpu = {}, {}, {}
     for kind, module in modules.items():
         steps = int(c[f"{kind}_steps"])
         loader = torch.utils.data.DataLoader(_Stream(kind, frames, c, seed), batch_size=None)
         trainer = trainer_factory(max_steps=steps, log_every_n_steps=max(1, min(50, steps // 10)))
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         trainer.fit(module, loader)
         seconds[kind] = time.perf_counter() - t0
+        cpu[kind] = time.process_time() - c0
         history[kind] = list(module.history)
     for net in (detector, kp_net, mano_net, hand):
         net.cpu().eval()
-    return CropBaselines(c, detector, kp_net, mano_net, hand, history, seconds)
+    return CropBaselines(c, detector, kp_net, mano_net, hand, history, seconds, cpu)
