@@ -127,7 +127,10 @@ def main() -> None:
                 if np.isfinite(res.keypoints3d[ok]).all() and ok.any():
                     al = align_two_hands_translation_scale(res.keypoints3d[ok][:, :, j], fr.keypoints3d[ok][:, :, j])
                     e3d = 1000 * np.linalg.norm(al - fr.keypoints3d[ok][:, :, j], axis=-1).mean()
-                    line += f"; 3-D {e3d:.1f} mm"
+                    rr = res.keypoints3d[ok] - res.keypoints3d[ok][:, :, :1]
+                    gt_rr = fr.keypoints3d[ok] - fr.keypoints3d[ok][:, :, :1]
+                    e_rr = 1000 * np.linalg.norm(rr[:, :, j] - gt_rr[:, :, j], axis=-1).mean()
+                    line += f"; 3-D {e3d:.1f} mm (root-relative per hand, unaligned: {e_rr:.1f} mm)"
                 det = res.params["detect_ms"]
                 line += (
                     f"; runtime {res.runtime_ms.mean():.2f} ms/frame, detection {det.mean():.2f} ms "

@@ -71,7 +71,7 @@ trained with Lightning on the same training frames as the proposed method, and n
    treated as seen along the optical axis (no correction for its off-axis viewing direction), and flipping a crop
    is treated as mirroring ``x`` of the root-relative hand.
 
-Runtime (:meth:`CropBaselines.predict`): frame by frame, wall time of detection (network + decoding), crops, and the
+Runtime (:meth:`CropBaselines.predict`): frame by frame after one untimed warm-up pass, wall time of detection (network + decoding), crops, and the
 method's network (+ the MANO layer and placement), per frame; a missed frame costs the detection only. The
 detection share is returned per frame in ``params["detect_ms"]`` (the thesis lists OpenPose's 516 ms as the
 detection part of Boukhayma et al.'s "(516) + 16").
@@ -857,6 +857,12 @@ class CropBaselines:
         ms_det, ms_h, ms_m = np.zeros(n), np.zeros(n), np.zeros(n)
         boxes, score, status = np.full((n, 2, 3), nan), np.zeros((n, 2)), np.zeros((n, 2), dtype=np.int8)
         flip = torch.tensor([True, False])
+        if n:  # warm-up (first-call allocations), not timed
+            warm = _normalise_rgb(frames.rgb[:1])
+            self.detector(warm)
+            crops = extract_crops(warm.expand(2, -1, -1, -1), torch.tensor([[8.0, 8.0, 16.0]] * 2), flip, cp)
+            self.keypoints(crops)
+            mano_keypoints(self.hand, self.mano(crops))
         for t in range(n):
             t0 = time.perf_counter()
             det = self.detect(frames.rgb[t : t + 1])
