@@ -84,7 +84,6 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 if TYPE_CHECKING:
-    import torch
 
     from hands.models.two_hands import TwoHandModel
     from hands.papers.rgb2hands.frames import TwoHandFrames
@@ -602,6 +601,7 @@ def track_depth(
     model: TwoHandModel | None = None,
     init: np.ndarray | None = None,
     terms: tuple[str, ...] | None = None,
+    fixed: np.ndarray | None = None,
 ) -> DepthTrack:
     """Fit the two-hand model to the depth image of every frame, each sequence in time order.
 
@@ -613,6 +613,8 @@ def track_depth(
         init: ``(n_sequences, 2, K + 51)`` start of each sequence's first frame (default: the centroid
             initialisation of the module docstring; tests pass a known start here).
         terms: the energy terms switched on (default all, see :func:`depth_energy`).
+        fixed: ``(2, K + 51)`` bool, parameters kept at their start (default none; e.g. only the rigid pose free
+            when a single term is tested on its own).
 
     Returns:
         :class:`DepthTrack`.
@@ -636,6 +638,9 @@ def track_depth(
     seqs = frames.sequences()
     if init is not None and np.shape(init) != (len(seqs), 2, ph):
         raise ValueError(f"depthfit: init must be ({len(seqs)}, 2, {ph}), got {np.shape(init)}")
+    if fixed is not None and np.shape(fixed) != (2, ph):
+        raise ValueError(f"depthfit: fixed must be (2, {ph}), got {np.shape(fixed)}")
+    fixed_t = None if fixed is None else torch.as_tensor(np.asarray(fixed, dtype=bool).reshape(-1))
     iters, n_restart = int(cfg["iterations"][variant]), int(cfg["restarts"][variant])
     noise = cfg["restart_noise"]
     params = np.zeros((n, 2, ph))
@@ -687,6 +692,7 @@ def track_depth(
             iterations=iters,
             jacobian="forward",
             jac_sparsity=fn.sparsity(ph),
+            fixed=fixed_t,
             damping=float(cfg["damping"]),
             min_damping=float(cfg["min_damping"]),
             lookahead=True,
