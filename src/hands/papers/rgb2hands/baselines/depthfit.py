@@ -8,8 +8,10 @@ two variants use the SAME energy; only the budget differs (:data:`DEPTHFIT_DEFAU
 
 * ``"realtime"`` — **Depth fit, real-time (Mueller et al. style)**: per frame 10 LM iterations warm-started from
   the previous frame's result.
-* ``"offline"`` — **Depth fit, offline (Tzionas et al. style)**: per frame 150 LM iterations from each of 4 starts
-  (the previous frame's result and 3 perturbations of it), the start whose final energy is lowest is kept.
+* ``"offline"`` — **Depth fit, offline (Tzionas et al. style)**: per frame 100 LM iterations from each of 4 starts
+  (the previous frame's result and 3 perturbations of it; for a hand that is (re)initialised, 3 orientation
+  hypotheses around "facing the camera": yaw +-60 deg, pitch and roll +-35 deg, a quarter of them turned to show the
+  back of the hand), the start whose final energy is lowest is kept (all starts in one LM batch).
 
 Their runtime is measured (wall clock of everything done for a frame: data preparation, the solve, the choice of
 the restart), never copied from the thesis.
@@ -32,13 +34,14 @@ weight multiplies the term's MEAN squared residual and does not depend on the im
    planes, and it is not exactly 0 at the truth: the centroids are ~5 mm apart). Face centroids stand in for
    "closest surface point": the closest point on a triangle is not smooth in the parameters and costs more.
 2. **Model-to-data depth** (``w_m2d_depth``; mm). Every ``face_stride``-th face centroid of hand ``h`` that faces
-   the camera (outward normal . centroid < 0) is projected with ``K``; at that pixel (nearest pixel centre for the
-   label; the depth bilinear when all 4 neighbouring pixels belong to hand ``h``, else nearest):
-   on a pixel of hand ``h`` with a measurement the residual is ``z - D`` (the model's depth vs the measured one),
-   dropped (0) when ``|z - D| > tau_occ_m`` (a front-facing part hidden by another part of the same hand, e.g.
-   the palm behind a finger); on a pixel of the other hand it is the free-space violation
-   ``max(0, D - z - free_space_tol_m)`` (a model in front of the surface the camera sees; behind it, it is merely
-   occluded); background pixels (no measurement) give 0 here, the silhouette term handles them.
+   the camera (outward normal . centroid < 0) is projected with ``K`` and the measured depth ``D`` is read
+   bilinearly there. Where all 4 surrounding pixels are measured pixels of hand ``h`` and their depths span less
+   than ``edge_m`` (1 cm; across a depth edge, e.g. a finger over the palm, the bilinear depth is meaningless at
+   ~8 mm pixels) the residual is ``z - D`` (the model's depth vs the measured one), dropped (0) when
+   ``|z - D| > tau_occ_m`` (a front-facing part hidden by another part of the same hand); where all 4 are pixels of
+   the other hand it is the free-space violation ``max(0, D - z - free_space_tol_m)`` (a model in front of the
+   surface the camera sees; behind it, it is merely occluded); elsewhere (edges, background) 0: the silhouette term
+   handles the background. Two-sided only on smooth own-hand depth: so the term is ~0 at the truth even at 64 px.
 3. **Silhouette** (``w_sil``; pixels). Every ``vertex_stride``-th vertex of hand ``h`` is projected; its residual
    is ``max(0, DT_h(u, v) + d_out - sil_margin_px)`` where ``DT_h`` is the Euclidean distance transform (pixels) to
    the pixels of hand ``h``, set to 0 on the other hand's pixels (an occluded vertex of ``h`` lies behind them;
@@ -69,6 +72,16 @@ front surface) behind the centroid of its segmented point cloud. A hand without 
 estimate (its data terms are off), or on a sequence's first frame is placed 15 cm to its side of the other hand's
 start (x > 0 for the left hand, the camera faces the person), else at (+-0.1, 0, 0.5) m.
 
+Jacobian (forward mode, :func:`hands.fitting.solve`): every residual row belongs to one hand and is
+differentiated with respect to that hand's parameters only, so the Jacobian is block diagonal and one tangent per
+parameter pair (61 colours for 122 parameters, ``jac_sparsity``) gives it. To make that exact for the rows, the
+few quantities that are held in the Jacobian (their values are always the current ones, so the energy and the
+LM's acceptance test are exact; only the step is Gauss-Newton-like): the face normals of the point-to-plane and the
+front-facing test (as in point-to-plane ICP), the closest faces and the deepest collision partner (piecewise
+constant anyway), the other hand's sphere centres in a collision row and the other hand's shape in a symmetry row
+(each hand gets its half of the symmetry term and its own spheres' penetrations, so both hands are pushed), and the
+sphere radii (from the shape at the start of each frame's solve).
+
 Batching: frames of the same time index of all sequences are solved together (one batch, times the restarts);
 ``runtime_ms`` of a frame is the time of its batch divided by the frames in it. The module imports torch lazily
 (the CLI can import it cheaply).
@@ -84,7 +97,6 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 if TYPE_CHECKING:
-
     from hands.models.two_hands import TwoHandModel
     from hands.papers.rgb2hands.frames import TwoHandFrames
 
@@ -115,7 +127,7 @@ NOTE = (
 
 DEPTHFIT_DEFAULTS: dict[str, Any] = {
     # budget: the only difference between the variants
-    "iterations": {"realtime": 10, "offline": 150},  # LM iterations per frame (per start)
+    "iterations": {"realtime": 10, "offline": 100},  # LM iterations per frame (per start)
     "restarts": {"realtime": 1, "offline": 4},  # starts per frame: the warm start + (restarts - 1) perturbed ones
     "restart_noise": {"pose": 0.1, "global_orient": 0.1, "transl": 0.01},  # std of the perturbations, rad / m
     "seed": 0,  # of the restart perturbations
@@ -135,8 +147,8 @@ DEPTHFIT_DEFAULTS: dict[str, Any] = {
     "w_m2d_depth": 0.5,  # mm^2
     "w_sil": 5.0,  # px^2
     "w_shape": 0.05,  # per coefficient^2 (summed)
-    "w_pose": 0.05,  # rad^2 beyond the threshold
-    "pose_threshold": 1.5,  # rad, |theta - theta_mean| not penalised below it
+    "w_pose": 1.0,  # rad^2 beyond the threshold
+    "pose_threshold": 2.0,  # rad, |theta - theta_mean| not penalised below it
     "w_sym": 0.1,  # (beta_l - beta_r)^2
     "w_temporal_shape": 1.0,
     "w_temporal_pose": 1.0,  # rad^2
@@ -480,7 +492,29 @@ def initial_params(frames: TwoHandFrames, index: int, model: TwoHandModel, confi
     return _init_from_points(full, model, cfg, np.full(2, True))
 
 
-def _init_from_points(full: list, model: Any, cfg: dict, want: np.ndarray) -> np.ndarray:
+def _camera_rotation(yaw: float, pitch: float, roll: float) -> np.ndarray:
+    """``R_z(roll) R_x(pitch) R_y(yaw)`` about the camera axes (radians), as the motion generator composes them."""
+
+    def rot(axis: int, a: float) -> np.ndarray:
+        c, s_ = np.cos(a), np.sin(a)
+        i, j = [(1, 2), (2, 0), (0, 1)][axis]
+        r = np.eye(3)
+        r[i, i], r[i, j], r[j, i], r[j, j] = c, -s_, s_, c
+        return r
+
+    return rot(2, roll) @ rot(0, pitch) @ rot(1, yaw)
+
+
+def _orientation_hypotheses(rng: np.random.Generator, n: int) -> np.ndarray:
+    """``(n, 2, 3)`` (yaw, pitch, roll) offsets per hand for the restarts of a (re)initialised hand, radians."""
+    deg = np.pi / 180.0
+    yaw = rng.uniform(-60, 60, (n, 2)) + 180.0 * (rng.random((n, 2)) < 0.25)
+    return np.stack([yaw, rng.uniform(-35, 35, (n, 2)), rng.uniform(-35, 35, (n, 2))], -1) * deg
+
+
+def _init_from_points(
+    full: list, model: Any, cfg: dict, want: np.ndarray, angles: np.ndarray | None = None
+) -> np.ndarray:
     import torch
 
     from hands.models.rotations import matrix_to_axis_angle
@@ -488,7 +522,8 @@ def _init_from_points(full: list, model: Any, cfg: dict, want: np.ndarray) -> np
     k = model.n_betas
     dt = model.right.v_template.dtype
     out = np.zeros((2, k + 51))
-    rot = [_MIRROR @ _R0 @ _MIRROR, _R0]
+    extra = [np.eye(3), np.eye(3)] if angles is None else [_camera_rotation(*angles[h]) for h in range(2)]
+    rot = [_MIRROR @ extra[0] @ _R0 @ _MIRROR, extra[1] @ _R0]
     for h in range(2):
         hand = model.hands[h]
         mean = np.zeros(45) if hand.hands_mean is None else hand.hands_mean.double().numpy()
@@ -655,12 +690,15 @@ def track_depth(
         x0 = np.zeros((len(act), 2, ph))
         prev = np.zeros((len(act), 2, ph))
         has_prev = np.zeros((len(act), 2))
+        fresh_hand = np.zeros((len(act), 2), dtype=bool)
+        clouds = []
         for j, (s, i) in enumerate(zip(act, idx, strict=True)):
             if t == 0 and init is not None:
                 x0[j] = init[s]
                 continue
             full, _ = _hand_points(frames.depth[i], frames.seg[i], frames.K[i], 1)
             fresh = _init_from_points(full, model, cfg, np.full(2, True))
+            clouds.append(full)
             for h in range(2):
                 if have[s][h]:
                     x0[j, h] = prev[j, h] = last[s][h]
@@ -669,6 +707,7 @@ def track_depth(
                     x0[j, h] = last[s][h]  # still no data: keep the previous estimate
                 else:
                     x0[j, h] = fresh[h]
+                    fresh_hand[j, h] = True
         x0r = np.repeat(x0, n_restart, axis=0)
         if n_restart > 1:
             rng = np.random.default_rng([int(cfg["seed"]), t])
@@ -679,6 +718,12 @@ def track_depth(
             pert_view[:, 1:, :, k + 45 : k + 48] = noise["global_orient"] * rng.standard_normal(shape + (3,))
             pert_view[:, 1:, :, k + 48 :] = noise["transl"] * rng.standard_normal(shape + (3,))
             x0r = x0r + pert
+            # a (re)initialised hand: its other starts are orientation hypotheses around "facing the camera"
+            hyp = _orientation_hypotheses(rng, len(act) * (n_restart - 1)).reshape(len(act), n_restart - 1, 2, 3)
+            for j in np.flatnonzero(fresh_hand.any(1)):
+                for r in range(1, n_restart):
+                    alt = _init_from_points(clouds[j], model, cfg, np.full(2, True), hyp[j, r - 1])
+                    x0r[j * n_restart + r, fresh_hand[j]] = alt[fresh_hand[j]]
         xt = torch.as_tensor(x0r.reshape(len(x0r), -1), dtype=dt)
         data = _prepare(frames, idx, model, cfg, prev, has_prev, xt[::n_restart]).repeat(n_restart)
         fn = _Energy(model, cfg, data)
