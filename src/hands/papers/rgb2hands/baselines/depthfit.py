@@ -8,10 +8,14 @@ two variants use the SAME energy; only the budget differs (:data:`DEPTHFIT_DEFAU
 
 * ``"realtime"`` — **Depth fit, real-time (Mueller et al. style)**: per frame 10 LM iterations warm-started from
   the previous frame's result.
-* ``"offline"`` — **Depth fit, offline (Tzionas et al. style)**: per frame 100 LM iterations from each of 4 starts
-  (the previous frame's result and 3 perturbations of it; for a hand that is (re)initialised, 3 orientation
+* ``"offline"`` — **Depth fit, offline (Tzionas et al. style)**: per frame 50 LM iterations from each of 8 starts
+  (the previous frame's result and 7 perturbations of it; for a hand that is (re)initialised, 7 orientation
   hypotheses around "facing the camera": yaw +-60 deg, pitch and roll +-35 deg, a quarter of them turned to show the
-  back of the hand), the start whose final energy is lowest is kept (all starts in one LM batch).
+  back of the hand); for each hand the start whose final energy (that hand's residual rows) is lowest is kept
+  (all starts in one LM batch). 50 x 8 rather than e.g. 150 x 4: on the 64 px test frames the LM has converged
+  after ~40 iterations (100 iterations gave the same energies), and from the centroid start more starts find lower
+  minima (3 TZIONAS-like frames: 12 starts x 30 iterations gave a mean keypoint error of 6.5-9.5 mm on 4 of 6
+  hands against 7.5-38.6 mm from one start).
 
 Their runtime is measured (wall clock of everything done for a frame: data preparation, the solve, the choice of
 the restart), never copied from the thesis.
@@ -127,8 +131,8 @@ NOTE = (
 
 DEPTHFIT_DEFAULTS: dict[str, Any] = {
     # budget: the only difference between the variants
-    "iterations": {"realtime": 10, "offline": 100},  # LM iterations per frame (per start)
-    "restarts": {"realtime": 1, "offline": 4},  # starts per frame: the warm start + (restarts - 1) perturbed ones
+    "iterations": {"realtime": 10, "offline": 50},  # LM iterations per frame (per start)
+    "restarts": {"realtime": 1, "offline": 8},  # starts per frame: the warm start + (restarts - 1) perturbed ones
     "restart_noise": {"pose": 0.1, "global_orient": 0.1, "transl": 0.01},  # std of the perturbations, rad / m
     "seed": 0,  # of the restart perturbations
     # data
@@ -742,13 +746,33 @@ def track_depth(
             min_damping=float(cfg["min_damping"]),
             lookahead=True,
         )
-        cost = res.cost.double().numpy().reshape(len(act), n_restart)
-        best = cost.argmin(1)
-        x_best = res.x.double().numpy().reshape(len(act), n_restart, 2, ph)[np.arange(len(act)), best]
+        x_all = res.x.double().numpy().reshape(len(act), n_restart, 2, ph)
+        x_best = x_all[:, 0]
+        if n_restart > 1:  # keep, for each hand, the start whose rows of that hand have the lowest energy
+            with torch.no_grad():
+                r2 = fn(res.x).double() ** 2
+            owner = torch.cat([torch.full((n,), h) for _, h, n in fn.owners])
+            per_hand = torch.stack([r2[:, owner == h].sum(1) for h in range(2)], 1).numpy()
+            best = per_hand.reshape(len(act), n_restart, 2).argmin(1)  # (A, 2)
+            x_best = np.stack([x_all[np.arange(len(act)), best[:, h], h] for h in range(2)], 1)
+            with torch.no_grad():
+                cost = (
+                    0.5
+                    * (
+                        fn(
+                            torch.as_tensor(x_best.reshape(len(act), -1), dtype=dt).repeat_interleave(n_restart, 0)
+                        ).double()
+                        ** 2
+                    )
+                    .sum(1)
+                    .numpy()[::n_restart]
+                )
+        else:
+            cost = res.cost.double().numpy()
         elapsed = (time.perf_counter() - start_clock) * 1000.0
         for j, (s, i) in enumerate(zip(act, idx, strict=True)):
             params[i] = x_best[j]
-            energy[i] = cost[j, best[j]]
+            energy[i] = cost[j]
             runtime[i] = elapsed / len(act)
             tracked[i] = data.has_data[j * n_restart].numpy() > 0
             last[s] = x_best[j]
