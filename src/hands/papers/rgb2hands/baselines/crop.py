@@ -77,11 +77,12 @@ costs the detection only. The detection share is returned per frame in ``params[
 OpenPose's 516 ms as the detection part of Boukhayma et al.'s "(516) + 16").
 
 Measured (``benchmarks/bench_rgb2hands_crop.py``: 480 training frames at 128 px, 16 generated sequences of both
-regimes, defaults; 90 held-out frames per regime; one thread on a shared, loaded 2-core machine): training
-163 s CPU (detector 65, heatmaps 57, MANO 41); TZIONAS-like: 4 % frames missed, 2-D error 2.95 px (heatmaps) /
-3.91 px (MANO), 3-D 37.5 mm; RGB2HANDS-like: 49 % missed (merged or weak peaks 28, suppressed 16 of 90), 2-D
-9.6 / 10.2 px (the detector often swaps the sides of crossed hands), 3-D 55 mm; runtime 15-20 ms per frame, about
-half of it detection.
+regimes, defaults; 90 held-out frames per regime; one thread on a shared, loaded 2-core machine): training 153-163 s
+CPU (detector ~60, heatmaps ~55, MANO ~40; 430 s wall under the load); TZIONAS-like: 4 % frames missed, 2-D error
+2.95 px (heatmaps) / 3.91 px (MANO), 3-D 37.5 mm; RGB2HANDS-like: 49 % missed (merged or weak peaks 28, suppressed
+16 of 90), 2-D 9.6 / 10.2 px (the detector often swaps the sides of crossed hands), 3-D 55 mm; runtime 15-25 ms per
+frame (load-dependent), half (TZIONAS-like) to 60 % (RGB2HANDS-like, more missed frames) of it detection. A trained
+:class:`CropBaselines` pickles whole (``torch.save``), e.g. for a cache.
 
 Units: pixels with centres at integer coordinates, metres in the OpenCV camera frame, hands in ``SIDES`` order
 (0 = left, 1 = right). torch and Lightning are imported at module level (import this module lazily).
