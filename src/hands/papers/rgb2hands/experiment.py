@@ -134,14 +134,47 @@ def _predict(predictor: Any, frames: Any, batch_size: int) -> tuple[Any, float]:
     return NetOutput.concatenate(parts), ms
 
 
-def _fit(config: dict[str, Any], net_out: Any, frames: Any, model: Any) -> Any:
-    from hands.papers.rgb2hands.fitter import FitterConfig, track_batch
+def fitter_config(fit: dict[str, Any]) -> Any:
+    """The :class:`~hands.papers.rgb2hands.fitter.FitterConfig` of a ``fit`` config section: a term switch ``dense``
+    is the field ``use_dense`` (etc.); every other key is a field of the same name."""
+    from dataclasses import fields
 
-    return track_batch(net_out, frames, FitterConfig.from_dict(config["fit"]), model)
+    from hands.papers.rgb2hands.fitter import FitterConfig
+
+    names = {f.name for f in fields(FitterConfig)}
+    kwargs = {}
+    for key, value in fit.items():
+        name = f"use_{key}" if f"use_{key}" in names else key
+        if name not in names:
+            from hands.errors import HandsError
+
+            raise HandsError(f"rgb2hands: fit.{key} is not a fitter setting (known: {', '.join(sorted(names))})")
+        kwargs[name] = value
+    return FitterConfig(**kwargs)
+
+
+def _fit(config: dict[str, Any], net_out: Any, frames: Any, model: Any) -> Any:
+    """The fitter over every sequence of ``frames`` (batched over sequences), as one result in frame order."""
+    from hands.papers.rgb2hands.fitter import FitResult, track_batch
+
+    seqs = frames.sequences()
+    fits = track_batch([net_out.subset(idx) for idx in seqs], frames.K[0], fitter_config(config["fit"]), model)
+    order = np.concatenate(seqs)
+    inverse = np.empty_like(order)
+    inverse[order] = np.arange(len(order))
+    joined = {
+        name: np.concatenate([np.asarray(getattr(f, name)) for f in fits])[inverse]
+        for name in FitResult.__dataclass_fields__
+    }
+    return FitResult(**joined)
 
 
 def _crop(config: dict[str, Any], sets: dict[str, Any], context: Any) -> tuple[Any, dict[str, str]]:
-    from hands.papers.rgb2hands.baselines.crop import load_crop_baselines, train_crop_baselines
+    from hands.papers.rgb2hands.baselines.crop import (
+        load_crop_baselines,
+        save_crop_baselines,
+        train_crop_baselines,
+    )
 
     train_sets = _training_sets(sets, config["data"])
     key = {"data": config["data"], "crop": config["crop"]}
@@ -149,7 +182,7 @@ def _crop(config: dict[str, Any], sets: dict[str, Any], context: Any) -> tuple[A
     def build():
         return train_crop_baselines(config["crop"], train_sets, context.trainer)
 
-    return shared_model("crop", key, context, build, lambda b, path: b.save(path), load_crop_baselines)
+    return shared_model("crop", key, context, build, save_crop_baselines, load_crop_baselines)
 
 
 # ------------------------------------------------------------------------------------------------------ run_row
@@ -188,8 +221,11 @@ def run_row(config: dict[str, Any], context: Any) -> dict[str, float]:
             extra[prefix] = net_out
     elif method in CROP:
         baselines, params = _crop(config, sets, context)
+        from hands.papers.rgb2hands.baselines.crop import METHOD_2D, METHOD_MANO
+
+        key = METHOD_MANO if method == "crop_mano" else METHOD_2D
         for prefix, name, _ in TEST_SETS:
-            results[prefix] = baselines.predict(sets[name])[method]
+            results[prefix] = baselines.predict(sets[name])[key]
     elif method in DEPTH:
         from hands.papers.rgb2hands.baselines.depthfit import fit_depth_sequences
 

@@ -95,6 +95,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import lightning as L
@@ -976,3 +977,27 @@ def train_crop_baselines(
     for net in (detector, kp_net, mano_net, hand):
         net.cpu().eval()
     return CropBaselines(c, detector, kp_net, mano_net, hand, history, seconds, cpu)
+
+
+def save_crop_baselines(baselines: CropBaselines, path: str | Path) -> Path:
+    """Write trained crop baselines (the whole object, CPU) to ``path`` atomically; returns the path."""
+    import os
+
+    path = Path(path)
+    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
+    torch.save({"format": "hands.rgb2hands.crop/1", "baselines": baselines}, tmp)
+    os.replace(tmp, path)
+    return path
+
+
+def load_crop_baselines(path: str | Path) -> CropBaselines:
+    """Read what :func:`save_crop_baselines` wrote; a missing or corrupt file is a one-line HandsError."""
+    from hands.errors import HandsError
+
+    try:
+        blob = torch.load(Path(path), map_location="cpu", weights_only=False)
+    except Exception as exc:  # noqa: BLE001 - any unreadable file is the same user error
+        raise HandsError(f"{path}: not a crop-baselines checkpoint ({type(exc).__name__})") from None
+    if not isinstance(blob, dict) or blob.get("format") != "hands.rgb2hands.crop/1":
+        raise HandsError(f"{path}: not a crop-baselines checkpoint (unknown format)")
+    return blob["baselines"]
