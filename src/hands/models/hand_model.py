@@ -20,7 +20,7 @@ from torch import nn
 
 from hands.errors import ModelFileError
 from hands.models.keypoints import KP21_FROM_MANO16, TIP_KP21
-from hands.models.lbs import lbs
+from hands.models.lbs import lbs_prepared, prepare_lbs
 from hands.models.mano_io import HandModelData, hand_model_id, load_hand_model_data
 from hands.models.rotations import axis_angle_to_matrix
 
@@ -104,6 +104,14 @@ class HandModel(nn.Module):
         # J(beta) = J(0) + (J_regressor S) beta, precomputed (16, 3, K)
         self.register_buffer("joint_shapedirs", torch.einsum("jv,vck->jck", self.J_regressor, self.shapedirs))
         self._parents_tuple = tuple(int(p) for p in data.parents)
+        # the LBS hot path's precomputed layouts (hands.models.lbs.PreparedLBS), as buffers so .to() moves them
+        prep = prepare_lbs(
+            self.v_template, self.shapedirs, self.posedirs, self.J_regressor, self._parents_tuple, self.lbs_weights
+        )
+        self._lbs_prep = prep
+        self._lbs_names = tuple(prep.tensors())
+        for name, t in prep.tensors().items():
+            self.register_buffer(f"_lbs_{name}", t, persistent=False)
         kp_idx = [j if j >= 0 else 16 + TIP_KP21.index(k) for k, j in enumerate(KP21_FROM_MANO16)]
         self.register_buffer("_kp_index", torch.tensor(kp_idx, dtype=torch.long), persistent=False)
 
@@ -180,25 +188,11 @@ class HandModel(nn.Module):
             if t.dim() != 2 or t.shape[1] != 3:
                 raise ValueError(f"HandModel: {name} must be (B, 3), got {tuple(t.shape)}")
         full_pose = torch.cat([global_orient, self.articulation(pose)], dim=1)
-        vertices, joints, transforms = lbs(
-            betas,
-            full_pose,
-            self.v_template,
-            self.shapedirs,
-            self.posedirs,
-            self.J_regressor,
-            self._parents_tuple,
-            self.lbs_weights,
-        )
-        vertices = vertices + transl[:, None]
-        joints = joints + transl[:, None]
-        transforms = transforms.clone()
-        transforms[:, :, :3, 3] = transforms[:, :, :3, 3] + transl[:, None]
-        tips = vertices[:, self.fingertip_ids]
-        keypoints = torch.cat([joints, tips], dim=1)[:, self._kp_index]
-        rest_joints = self.rest_joints_mean + torch.einsum(
-            "bk,jck->bjc", betas, self.joint_shapedirs[..., : betas.shape[1]]
-        )
+        prep = self._lbs_prep
+        if prep.template is not self._lbs_template:  # buffers moved/cast (.to) or swapped (functional_call)
+            prep = self._lbs_prep = prep.with_tensors({k: getattr(self, f"_lbs_{k}") for k in self._lbs_names})
+        vertices, joints, transforms, rest_joints, _ = lbs_prepared(prep, betas, full_pose, transl)
+        keypoints = torch.cat([joints, vertices[:, self.fingertip_ids]], dim=1)[:, self._kp_index]
         return HandOutput(vertices, joints, keypoints, transforms, rest_joints=rest_joints, full_pose=full_pose)
 
     def sphere_centers(self, output: HandOutput) -> torch.Tensor:

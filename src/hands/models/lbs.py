@@ -21,10 +21,13 @@ import torch
 from hands.models.rotations import axis_angle_to_matrix
 
 __all__ = [
+    "PreparedLBS",
     "batch_rigid_transform",
     "blend_shapes",
     "lbs",
+    "lbs_prepared",
     "pose_features",
+    "prepare_lbs",
     "skin_vertices",
     "transform_mat",
     "vertices2joints",
@@ -231,3 +234,196 @@ def lbs(
     posed_joints, rel_transforms = batch_rigid_transform(rot_mats, joints, parents)
     vertices = skin_vertices(v_posed, lbs_weights, rel_transforms)  # eq. 3.11
     return vertices, posed_joints, rel_transforms
+
+
+# ---------------------------------------------------------------- the fast path (precomputed layouts)
+
+
+class PreparedLBS:
+    """Model arrays rearranged once for :func:`lbs_prepared` (the hot path of :class:`~hands.models.HandModel`).
+
+    Joints are kept in *level order* (root, then every joint of depth 1, depth 2, ...; within a level by
+    joint index), so each level of the kinematic chain is one batched matmul on a contiguous slice, and the
+    blend bases are stored pre-transposed so that shape and pose correctives are two GEMMs:
+
+    * ``level_perm (J,)``: level-order position -> joint index; ``level_inv (J,)`` its inverse.
+    * Vertices are *planar* inside (``(B, 3, V)``: all x, then all y, then all z), so skinning is a few
+      multiply-adds over contiguous rows: ``template (3*V,)``, ``shape_t (K, 3*V)`` = ``shapedirs``
+      transposed, ``pose_t (9 (J-1), 3*V)`` = ``posedirs`` transposed with its rows permuted to the level order
+      of the pose features.
+    * ``joint_t (3 + K, J*22)`` and ``joint0 (J*22,)``: ``[transl, betas] @ joint_t + joint0`` gives the rest
+      joints ``J(beta)`` in MANO order (``J*3`` columns), then in level order the local chain offsets
+      ``J_j(beta) - J_parent(j)(beta)`` with ``transl`` added to the root's (``J*3``) and the flattened
+      ``[[I, -J_j(beta)], [0, 1]]`` (``J*16``): ``J_regressor`` folded into the shape basis.
+    * ``weights_t (J, V)`` = ``lbs_weights`` transposed, rows in level order; ``weight_deficit (V,)`` =
+      ``1 - sum_j w_vj`` (exact translation for weights that do not sum to exactly 1).
+    * ``levels``: per depth ``d >= 1`` the level-order slice ``(start, stop)`` of its joints and the positions
+      of their parents inside level ``d - 1`` (``None`` when they are exactly that level in order, or the root).
+
+    All tensors have the dtype/device of the arrays passed to :func:`prepare_lbs`.
+    """
+
+    __slots__ = (
+        "bottom",
+        "eye",
+        "joint0",
+        "joint_t",
+        "level_inv",
+        "level_perm",
+        "levels",
+        "n_joints",
+        "pose_t",
+        "shape_t",
+        "template",
+        "weight_deficit",
+        "weights_t",
+    )
+
+    def tensors(self) -> dict[str, torch.Tensor]:
+        """The tensor fields by name (to register them as buffers)."""
+        return {k: getattr(self, k) for k in self.__slots__ if isinstance(getattr(self, k), torch.Tensor)}
+
+    def with_tensors(self, tensors: dict[str, torch.Tensor]) -> PreparedLBS:
+        """A copy whose tensor fields are replaced (e.g. by a module's moved/cast buffers)."""
+        out = PreparedLBS()
+        for k in self.__slots__:
+            setattr(out, k, tensors.get(k, getattr(self, k)))
+        return out
+
+
+def prepare_lbs(
+    v_template: torch.Tensor,
+    shapedirs: torch.Tensor,
+    posedirs: torch.Tensor,
+    j_regressor: torch.Tensor,
+    parents: torch.Tensor | list[int] | tuple[int, ...],
+    lbs_weights: torch.Tensor,
+) -> PreparedLBS:
+    """Precompute the layouts of :class:`PreparedLBS` (same arguments and shapes as :func:`lbs`).
+
+    The products (``J_regressor @ shapedirs`` etc.) are formed in float64 and cast back to the input dtype.
+    """
+    par = tuple(int(p) for p in (parents.tolist() if isinstance(parents, torch.Tensor) else parents))
+    levels = _tree_levels(par)
+    n, v = len(par), v_template.shape[0]
+    if j_regressor.shape != (n, v) or lbs_weights.shape != (v, n) or posedirs.shape != (v, 3, 9 * (n - 1)):
+        raise ValueError(
+            f"prepare_lbs: inconsistent sizes J_regressor {tuple(j_regressor.shape)}, lbs_weights "
+            f"{tuple(lbs_weights.shape)}, posedirs {tuple(posedirs.shape)} for {n} joints and {v} vertices"
+        )
+    dt, dev = v_template.dtype, v_template.device
+    d64 = torch.float64
+    order = [0] + [j for children, _ in levels for j in children]
+    pos = {j: i for i, j in enumerate(order)}
+    prep = PreparedLBS()
+    prep.n_joints = n
+    prep.level_perm = torch.tensor(order, dtype=torch.long, device=dev)
+    prep.level_inv = torch.tensor([pos[j] for j in range(n)], dtype=torch.long, device=dev)
+    prep.template = v_template.T.reshape(-1).clone()
+    prep.shape_t = shapedirs.permute(2, 1, 0).reshape(shapedirs.shape[2], 3 * v).contiguous()
+    feat_rows = torch.tensor([9 * (j - 1) + e for j in order[1:] for e in range(9)], dtype=torch.long, device=dev)
+    prep.pose_t = posedirs.permute(2, 1, 0).reshape(-1, 3 * v)[feat_rows].contiguous()
+    # rest joints and chain offsets as linear functions of (transl, betas), in level order
+    jr = j_regressor.to(d64)[order]  # (J, V) level order
+    jt = v_template.to(d64)
+    js = shapedirs.to(d64)
+    k = js.shape[2]
+    par_lvl = [pos[par[j]] if par[j] >= 0 else -1 for j in order]
+    diff = torch.eye(n, dtype=d64, device=dev)
+    for i, p in enumerate(par_lvl):
+        if p >= 0:
+            diff[i, p] -= 1.0
+    j0 = jr @ jt  # (J, 3) level order
+    jsd = torch.einsum("jv,vck->kjc", jr, js)  # (K, J, 3)
+    inv_order = [pos[j] for j in range(n)]
+    tr = torch.zeros(3, n, 3, dtype=d64, device=dev)
+    tr[:, 0, :] = torch.eye(3, dtype=d64, device=dev)  # transl moves the root offset only
+    # T(-J_j) = [[I, -J_j], [0, 1]] flattened (16 per joint): constant part and -J's shape part
+    inv0 = torch.eye(4, dtype=d64, device=dev).repeat(n, 1, 1)
+    inv0[:, :3, 3] = -j0
+    inv_s = torch.zeros(k, n, 4, 4, dtype=d64, device=dev)
+    inv_s[:, :, :3, 3] = -jsd
+    joint_t = torch.cat(
+        [
+            torch.cat([torch.zeros(3, n, 3, dtype=d64, device=dev), tr], dim=1).reshape(3, -1),
+            torch.zeros(3, n * 16, dtype=d64, device=dev),
+        ],
+        dim=1,
+    )
+    shape_part = torch.cat([jsd[:, inv_order].reshape(k, -1), (diff @ jsd).reshape(k, -1), inv_s.reshape(k, -1)], dim=1)
+    prep.joint_t = torch.cat([joint_t, shape_part], dim=0).to(dt).contiguous()  # (3 + K, J (3 + 3 + 16))
+    prep.joint0 = torch.cat([j0[inv_order].reshape(-1), (diff @ j0).reshape(-1), inv0.reshape(-1)]).to(dt)
+    prep.weights_t = lbs_weights.T[order].contiguous()
+    prep.weight_deficit = (1.0 - lbs_weights.to(d64).sum(1)).to(dt)
+    prep.eye = torch.eye(3, dtype=dt, device=dev)
+    prep.bottom = torch.tensor([[0.0, 0.0, 0.0, 1.0]], dtype=dt, device=dev)
+    out_levels = []
+    start = 1
+    prev = (0, 1)
+    for children, pars in levels:
+        stop = start + len(children)
+        ppos = tuple(pos[p] - prev[0] for p in pars)
+        identity = ppos == tuple(range(prev[1] - prev[0])) or prev == (0, 1)
+        out_levels.append(((start, stop), None if identity else ppos))
+        prev = (start, stop)
+        start = stop
+    prep.levels = tuple(out_levels)
+    return prep
+
+
+def lbs_prepared(
+    prep: PreparedLBS,
+    betas: torch.Tensor,
+    pose: torch.Tensor,
+    transl: torch.Tensor | None = None,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """:func:`lbs` on a :class:`PreparedLBS`, plus the translation and the shaped rest joints.
+
+    Same results as :func:`lbs` followed by adding ``transl`` (to rounding: ~1e-16 m in float64), in about
+    40 tensor operations for any batch size: no Python loop over joints, shape and pose correctives as two
+    GEMMs, the chain composed one tree level at a time (one batched matmul per level), skinning as one
+    ``(B, 12, J) @ (J, V)`` matmul over flattened 3x4 transforms and three multiply-adds on planar
+    coordinates. Differentiable and usable under ``torch.func`` (``jacfwd``, ``jacrev``, ``vmap``).
+
+    Args:
+        prep: from :func:`prepare_lbs` (its tensors' dtype/device are the computation's).
+        betas: ``(B, K')`` shape coefficients, ``K' <= K``.
+        pose: ``(B, 3 J)`` axis-angle per joint in radians (joint 0 = global orientation), MANO joint order.
+        transl: ``(B, 3)`` translation in metres, or ``None`` (zero).
+
+    Returns:
+        ``vertices (B, V, 3)``, posed ``joints (B, J, 3)``, ``rel_transforms (B, J, 4, 4)`` (translation
+        included), the shaped rest joints ``J(beta) (B, J, 3)``, all metres in MANO joint order, and the posed
+        joints in level order ``(B, J, 3)`` (a view; ``joints = that[:, prep.level_inv]``).
+    """
+    b, k = betas.shape
+    n = prep.n_joints
+    if pose.shape != (b, 3 * n):
+        raise ValueError(f"lbs expects pose (B, {3 * n}) = ({b}, {3 * n}), got {tuple(pose.shape)}")
+    if k > prep.shape_t.shape[0]:
+        raise ValueError(f"lbs: {k} shape coefficients but only {prep.shape_t.shape[0]} shape directions")
+    if transl is None:
+        transl = betas.new_zeros(b, 3)
+    rot = axis_angle_to_matrix(pose.reshape(b, n, 3)[:, prep.level_perm])  # (B, J, 3, 3) level order
+    feats = (rot[:, 1:] - prep.eye).reshape(b, -1)  # (B, 9 (J - 1)), eq. 3.10
+    v_posed = torch.addmm(prep.template, betas, prep.shape_t[:k])  # eq. 3.9, planar (B, 3V)
+    v_posed = torch.addmm(v_posed, feats, prep.pose_t).reshape(b, 3, 1, -1)
+    jj = torch.addmm(prep.joint0, torch.cat([transl, betas], dim=1), prep.joint_t[: 3 + k])
+    rest, offsets, inv = jj[:, : 3 * n], jj[:, 3 * n : 6 * n], jj[:, 6 * n :]
+    # local transforms [[R_j, J_j - J_parent(j)], [0, 1]] (root: [R_0, J_0 + transl]), 4x4
+    local = torch.cat([torch.cat([rot, offsets.reshape(b, n, 3, 1)], dim=3), prep.bottom.expand(b, n, 1, 4)], dim=2)
+    chain = [local[:, :1]]  # global transforms G, per level
+    for (start, stop), ppos in prep.levels:
+        parent = chain[-1] if ppos is None else chain[-1][:, list(ppos)]
+        chain.append(torch.matmul(parent, local[:, start:stop]))
+    g = torch.cat(chain, dim=1)  # (B, J, 4, 4) level order
+    a = torch.matmul(g, inv.reshape(b, n, 4, 4))  # A_j = G_j [[I, -J_j], [0, 1]]
+    # skinning, eq. 3.11: per vertex T = sum_j w_vj A_j[:3] as 12 planes (B, 3, 4, V), then T [v; 1]
+    t = torch.matmul(a.reshape(b, n, 16)[:, :, :12].transpose(1, 2), prep.weights_t).reshape(b, 3, 4, -1)
+    out = torch.addcmul(t[:, :, 3], transl[:, :, None], prep.weight_deficit)  # exact transl for sum_j w != 1
+    out = torch.addcmul(out, t[:, :, 0], v_posed[:, 0])
+    out = torch.addcmul(out, t[:, :, 1], v_posed[:, 1])
+    out = torch.addcmul(out, t[:, :, 2], v_posed[:, 2])
+    vertices = out.transpose(1, 2).contiguous()
+    joints_lvl = g[:, :, :3, 3]
+    return vertices, joints_lvl[:, prep.level_inv], a[:, prep.level_inv], rest.reshape(b, n, 3), joints_lvl

@@ -90,15 +90,56 @@ def axis_angle_to_matrix(axis_angle: Tensor) -> Tensor:
         True
     """
     _check_last(axis_angle, (3,), "axis_angle")
-    t2 = (axis_angle * axis_angle).sum(-1)[..., None, None]
+    # Expanded form R = c I + a [w]_x + b w w^T with c = 1 - b t^2 (= cos t): the coefficients (a, b) of all
+    # rotations in one (..., 2) tensor, c I + a [w]_x as one small matmul, b w w^T as one fused multiply-add.
+    w = axis_angle
+    t2 = (w * w).sum(-1, keepdim=True)  # (..., 1)
     small = t2 < _SMALL_ANGLE2
-    t = torch.sqrt(torch.where(small, torch.ones_like(t2), t2))
-    a = torch.where(small, 1.0 - t2 / 6.0 + t2 * t2 / 120.0, torch.sin(t) / t)
-    half = torch.sin(0.5 * t) / t
-    b = torch.where(small, 0.5 - t2 / 24.0 + t2 * t2 / 720.0, 2.0 * half * half)
-    k = skew(axis_angle)
-    eye = torch.eye(3, dtype=axis_angle.dtype, device=axis_angle.device)
-    return eye + a * k + b * (k @ k)
+    t = torch.sqrt(torch.where(small, 1.0, t2))
+    c = _coeffs(w)
+    # large angles: (sin t / t, 2 (sin(t/2) / t)^2); small: Taylor series 1 - t^2/6 + t^4/120, 1/2 - t^2/24 + t^4/720
+    q = torch.sin(t * c[0]) / t
+    ab = torch.where(small, torch.addcmul(c[3], t2, torch.addcmul(c[4], t2, c[5])), q * torch.addcmul(c[1], q, c[2]))
+    b = ab[..., 1:]
+    lin = torch.cat([1.0 - b * t2, ab[..., :1] * w], dim=-1) @ c[6]  # (..., 9): c I + a [w]_x, row-major
+    bw = b * w
+    return torch.addcmul(lin.reshape(*w.shape[:-1], 3, 3), bw[..., :, None], w[..., None, :])
+
+
+_CONST_CACHE: dict[tuple[torch.dtype, torch.device], tuple[Tensor, ...]] = {}
+
+
+def _rodrigues_basis() -> list[list[float]]:
+    # rows: coefficient of c, a w_x, a w_y, a w_z in the 9 row-major entries of c I + a [w]_x
+    basis = [[0.0] * 9 for _ in range(4)]
+    for i in (0, 4, 8):
+        basis[0][i] = 1.0
+    for comp, entries in ((1, ((7, 1.0), (5, -1.0))), (2, ((2, 1.0), (6, -1.0))), (3, ((3, 1.0), (1, -1.0)))):
+        for i, v in entries:
+            basis[comp][i] = v
+    return basis
+
+
+def _coeffs(like: Tensor) -> tuple[Tensor, ...]:
+    """Constants of :func:`axis_angle_to_matrix` in like's dtype/device (made once, outside inference mode)."""
+    key = (like.dtype, like.device)
+    out = _CONST_CACHE.get(key)
+    if out is None:
+        with torch.inference_mode(False):
+
+            def mk(v):
+                return torch.tensor(v, dtype=like.dtype, device=like.device)
+
+            out = _CONST_CACHE[key] = (
+                mk([1.0, 0.5]),  # angle multipliers for sin
+                mk([1.0, 0.0]),  # (a, b) = q * (D + C q): a = q0, b = 2 q1^2
+                mk([0.0, 2.0]),
+                mk([1.0, 0.5]),  # Taylor constant terms
+                mk([-1.0 / 6.0, -1.0 / 24.0]),  # t^2 terms
+                mk([1.0 / 120.0, 1.0 / 720.0]),  # t^4 terms
+                mk(_rodrigues_basis()),  # (4, 9)
+            )
+    return out
 
 
 def axis_angle_to_quaternion(axis_angle: Tensor) -> Tensor:
