@@ -132,7 +132,7 @@ def smplx_baseline(model: HandModel):
 # ---------------------------------------------------------------- timing
 
 
-def _median_times(fns, repeats: int, inner: int) -> list[float]:
+def _median_times(fns, repeats: int, inner: int, clock=time.perf_counter) -> list[float]:
     """Median seconds per call of each function, the functions timed in turn inside every repeat (so a load
     change on a shared machine hits all of them alike)."""
     for fn in fns:
@@ -141,10 +141,10 @@ def _median_times(fns, repeats: int, inner: int) -> list[float]:
     times = [[] for _ in fns]
     for _ in range(repeats):
         for fn, ts in zip(fns, times, strict=True):
-            t0 = time.perf_counter()
+            t0 = clock()
             for _ in range(inner):
                 fn()
-            ts.append((time.perf_counter() - t0) / inner)
+            ts.append((clock() - t0) / inner)
     return [statistics.median(ts) for ts in times]
 
 
@@ -155,9 +155,20 @@ def main() -> None:
     ap.add_argument("--batches", type=int, nargs="+", default=[1, 16, 64])
     ap.add_argument("--threads", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--dtypes", nargs="+", default=["float32", "float64"], choices=["float32", "float64"])
+    ap.add_argument(
+        "--clock",
+        default="cpu",
+        choices=["cpu", "wall"],
+        help="cpu: process CPU time (robust to other load on a shared machine; with 2 threads it is the CPU "
+        "cost of both); wall: elapsed time",
+    )
     args = ap.parse_args()
+    clock = time.process_time if args.clock == "cpu" else time.perf_counter
     data = random_mano_sized() if args.model == "random" else load_hand_model_data(args.model)
-    print(f"model: {data.source} (V={data.n_vertices}), torch {torch.__version__}, median of {args.repeats}")
+    print(
+        f"model: {data.source} (V={data.n_vertices}), torch {torch.__version__}, median of {args.repeats} "
+        f"({args.clock} time)"
+    )
     rows = []
     for dname in args.dtypes:
         dt = getattr(torch, dname)
@@ -183,6 +194,7 @@ def main() -> None:
                         ],
                         args.repeats,
                         inner,
+                        clock,
                     )
                 rows.append((dname, b, th, t_ours, t_base, dv))
     print(

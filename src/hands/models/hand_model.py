@@ -189,7 +189,7 @@ class HandModel(nn.Module):
                 raise ValueError(f"HandModel: {name} must be (B, 3), got {tuple(t.shape)}")
         full_pose = torch.cat([global_orient, self.articulation(pose)], dim=1)
         prep = self._lbs_prep
-        if prep.template is not self._lbs_template:  # buffers moved/cast (.to) or swapped (functional_call)
+        if prep.basis is not self._lbs_basis:  # buffers moved/cast (.to) or swapped (functional_call)
             prep = self._lbs_prep = prep.with_tensors({k: getattr(self, f"_lbs_{k}") for k in self._lbs_names})
         vertices, joints, transforms, rest_joints, _ = lbs_prepared(prep, betas, full_pose, transl)
         keypoints = torch.cat([joints, vertices[:, self.fingertip_ids]], dim=1)[:, self._kp_index]

@@ -247,14 +247,13 @@ class PreparedLBS:
     blend bases are stored pre-transposed so that shape and pose correctives are two GEMMs:
 
     * ``level_perm (J,)``: level-order position -> joint index; ``level_inv (J,)`` its inverse.
-    * Vertices are *planar* inside (``(B, 3, V)``: all x, then all y, then all z), so skinning is a few
-      multiply-adds over contiguous rows: ``template (3*V,)``, ``shape_t (K, 3*V)`` = ``shapedirs``
-      transposed, ``pose_t (9 (J-1), 3*V)`` = ``posedirs`` transposed with its rows permuted to the level order
-      of the pose features.
-    * ``joint_t (3 + K, J*22)`` and ``joint0 (J*22,)``: ``[transl, betas] @ joint_t + joint0`` gives the rest
-      joints ``J(beta)`` in MANO order (``J*3`` columns), then in level order the local chain offsets
-      ``J_j(beta) - J_parent(j)(beta)`` with ``transl`` added to the root's (``J*3``) and the flattened
-      ``[[I, -J_j(beta)], [0, 1]]`` (``J*16``): ``J_regressor`` folded into the shape basis.
+    * Shape and pose correctives are one GEMM: ``[betas (K), pose features (9 (J-1), level order)] @ basis +
+      offset`` with ``basis (K + 9 (J-1), 3 V)``, ``offset (3 V,)`` = the template; the vertices are *planar*
+      (all x, all y, all z), so skinning is a multiply-and-sum over contiguous rows.
+    * The joints are a second small GEMM: ``[transl (3), betas (K)] @ joint_t + joint0`` with ``joint_t
+      (3 + K, 22 J)``: the rest joints ``J(beta)`` in MANO order (``3 J``), then in level order the local chain
+      offsets ``J_j(beta) - J_parent(j)(beta)`` with ``transl`` added to the root's (``3 J``) and the flattened
+      ``[[I, -J_j(beta)], [0, 1]]`` (``16 J``): ``J_regressor`` folded into the shape basis.
     * ``weights_t (J, V)`` = ``lbs_weights`` transposed, rows in level order; ``weight_deficit (V,)`` =
       ``1 - sum_j w_vj`` (exact translation for weights that do not sum to exactly 1).
     * ``levels``: per depth ``d >= 1`` the level-order slice ``(start, stop)`` of its joints and the positions
@@ -264,17 +263,17 @@ class PreparedLBS:
     """
 
     __slots__ = (
+        "basis",
         "bottom",
         "eye",
-        "joint0",
-        "joint_t",
         "level_inv",
         "level_perm",
         "levels",
+        "n_betas",
         "n_joints",
-        "pose_t",
-        "shape_t",
-        "template",
+        "joint0",
+        "joint_t",
+        "offset",
         "weight_deficit",
         "weights_t",
     )
@@ -319,10 +318,7 @@ def prepare_lbs(
     prep.n_joints = n
     prep.level_perm = torch.tensor(order, dtype=torch.long, device=dev)
     prep.level_inv = torch.tensor([pos[j] for j in range(n)], dtype=torch.long, device=dev)
-    prep.template = v_template.T.reshape(-1).clone()
-    prep.shape_t = shapedirs.permute(2, 1, 0).reshape(shapedirs.shape[2], 3 * v).contiguous()
     feat_rows = torch.tensor([9 * (j - 1) + e for j in order[1:] for e in range(9)], dtype=torch.long, device=dev)
-    prep.pose_t = posedirs.permute(2, 1, 0).reshape(-1, 3 * v)[feat_rows].contiguous()
     # rest joints and chain offsets as linear functions of (transl, betas), in level order
     jr = j_regressor.to(d64)[order]  # (J, V) level order
     jt = v_template.to(d64)
@@ -351,8 +347,22 @@ def prepare_lbs(
         dim=1,
     )
     shape_part = torch.cat([jsd[:, inv_order].reshape(k, -1), (diff @ jsd).reshape(k, -1), inv_s.reshape(k, -1)], dim=1)
-    prep.joint_t = torch.cat([joint_t, shape_part], dim=0).to(dt).contiguous()  # (3 + K, J (3 + 3 + 16))
-    prep.joint0 = torch.cat([j0[inv_order].reshape(-1), (diff @ j0).reshape(-1), inv0.reshape(-1)]).to(dt)
+    joint_t = torch.cat([joint_t, shape_part], dim=0)  # (3 + K, J (3 + 3 + 16))
+    joint0 = torch.cat([j0[inv_order].reshape(-1), (diff @ j0).reshape(-1), inv0.reshape(-1)])
+    prep.joint_t = joint_t.to(dt).contiguous()
+    prep.joint0 = joint0.to(dt)
+    # shape and pose correctives in one GEMM: rows [betas (K), pose features (9 (J-1), level order)], columns
+    # the planar vertices (3 V: all x, all y, all z)
+    p_feat = posedirs.shape[2]
+    vert = torch.cat(
+        [
+            shapedirs.to(d64).permute(2, 1, 0).reshape(k, 3 * v),
+            posedirs.to(d64).permute(2, 1, 0).reshape(p_feat, 3 * v)[feat_rows],
+        ]
+    )
+    prep.basis = vert.to(dt).contiguous()
+    prep.offset = v_template.to(d64).T.reshape(-1).to(dt)
+    prep.n_betas = k
     prep.weights_t = lbs_weights.T[order].contiguous()
     prep.weight_deficit = (1.0 - lbs_weights.to(d64).sum(1)).to(dt)
     prep.eye = torch.eye(3, dtype=dt, device=dev)
@@ -400,15 +410,17 @@ def lbs_prepared(
     n = prep.n_joints
     if pose.shape != (b, 3 * n):
         raise ValueError(f"lbs expects pose (B, {3 * n}) = ({b}, {3 * n}), got {tuple(pose.shape)}")
-    if k > prep.shape_t.shape[0]:
-        raise ValueError(f"lbs: {k} shape coefficients but only {prep.shape_t.shape[0]} shape directions")
+    if k > prep.n_betas:
+        raise ValueError(f"lbs: {k} shape coefficients but only {prep.n_betas} shape directions")
     if transl is None:
         transl = betas.new_zeros(b, 3)
     rot = axis_angle_to_matrix(pose.reshape(b, n, 3)[:, prep.level_perm])  # (B, J, 3, 3) level order
     feats = (rot[:, 1:] - prep.eye).reshape(b, -1)  # (B, 9 (J - 1)), eq. 3.10
-    v_posed = torch.addmm(prep.template, betas, prep.shape_t[:k])  # eq. 3.9, planar (B, 3V)
-    v_posed = torch.addmm(v_posed, feats, prep.pose_t).reshape(b, 3, 1, -1)
-    jj = torch.addmm(prep.joint0, torch.cat([transl, betas], dim=1), prep.joint_t[: 3 + k])
+    if k < prep.n_betas:
+        betas = torch.nn.functional.pad(betas, (0, prep.n_betas - k))  # zero rows: the same sums
+    v_posed = torch.addmm(prep.offset, torch.cat([betas, feats], dim=1), prep.basis)  # eqs. 3.9-3.10, planar
+    v_posed = v_posed.reshape(b, 1, 3, -1)
+    jj = torch.addmm(prep.joint0, torch.cat([transl, betas], dim=1), prep.joint_t)
     rest, offsets, inv = jj[:, : 3 * n], jj[:, 3 * n : 6 * n], jj[:, 6 * n :]
     # local transforms [[R_j, J_j - J_parent(j)], [0, 1]] (root: [R_0, J_0 + transl]), 4x4
     local = torch.cat([torch.cat([rot, offsets.reshape(b, n, 3, 1)], dim=3), prep.bottom.expand(b, n, 1, 4)], dim=2)
@@ -420,10 +432,9 @@ def lbs_prepared(
     a = torch.matmul(g, inv.reshape(b, n, 4, 4))  # A_j = G_j [[I, -J_j], [0, 1]]
     # skinning, eq. 3.11: per vertex T = sum_j w_vj A_j[:3] as 12 planes (B, 3, 4, V), then T [v; 1]
     t = torch.matmul(a.reshape(b, n, 16)[:, :, :12].transpose(1, 2), prep.weights_t).reshape(b, 3, 4, -1)
-    out = torch.addcmul(t[:, :, 3], transl[:, :, None], prep.weight_deficit)  # exact transl for sum_j w != 1
-    out = torch.addcmul(out, t[:, :, 0], v_posed[:, 0])
-    out = torch.addcmul(out, t[:, :, 1], v_posed[:, 1])
-    out = torch.addcmul(out, t[:, :, 2], v_posed[:, 2])
+    out = torch.addcmul(t[:, :, 3], transl[:, :, None], prep.weight_deficit)  # exact transl where sum_j w != 1
+    for c in range(3):
+        out = torch.addcmul(out, t[:, :, c], v_posed[:, :, c])
     vertices = out.transpose(1, 2).contiguous()
     joints_lvl = g[:, :, :3, 3]
     return vertices, joints_lvl[:, prep.level_inv], a[:, prep.level_inv], rest.reshape(b, n, 3), joints_lvl
