@@ -192,7 +192,9 @@ class HandModel(nn.Module):
         if prep.basis is not self._lbs_basis:  # buffers moved/cast (.to) or swapped (functional_call)
             prep = self._lbs_prep = prep.with_tensors({k: getattr(self, f"_lbs_{k}") for k in self._lbs_names})
         vertices, joints, transforms, rest_joints, _ = lbs_prepared(prep, betas, full_pose, transl)
-        keypoints = torch.cat([joints, vertices[:, self.fingertip_ids]], dim=1)[:, self._kp_index]
+        keypoints = torch.cat([joints, vertices.index_select(1, self.fingertip_ids)], dim=1).index_select(
+            1, self._kp_index
+        )
         return HandOutput(vertices, joints, keypoints, transforms, rest_joints=rest_joints, full_pose=full_pose)
 
     def sphere_centers(self, output: HandOutput) -> torch.Tensor:

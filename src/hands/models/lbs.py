@@ -247,9 +247,10 @@ class PreparedLBS:
     blend bases are stored pre-transposed so that shape and pose correctives are two GEMMs:
 
     * ``level_perm (J,)``: level-order position -> joint index; ``level_inv (J,)`` its inverse.
-    * Shape and pose correctives are one GEMM: ``[betas (K), pose features (9 (J-1), level order)] @ basis +
-      offset`` with ``basis (K + 9 (J-1), 3 V)``, ``offset (3 V,)`` = the template; the vertices are *planar*
-      (all x, all y, all z), so skinning is a multiply-and-sum over contiguous rows.
+    * Shape and pose correctives are one GEMM: ``[betas (K), R_1..R_{J-1} flattened (level order)] @ basis +
+      offset`` with ``basis (K + 9 (J-1), 3 V)`` and ``offset (3 V,)`` = the template minus the pose basis at
+      ``R = I`` (so the features ``R_j - I`` need no subtraction); the vertices are *planar* (all x, all y,
+      all z), so skinning is a multiply-and-sum over contiguous rows.
     * The joints are a second small GEMM: ``[transl (3), betas (K)] @ joint_t + joint0`` with ``joint_t
       (3 + K, 22 J)``: the rest joints ``J(beta)`` in MANO order (``3 J``), then in level order the local chain
       offsets ``J_j(beta) - J_parent(j)(beta)`` with ``transl`` added to the root's (``3 J``) and the flattened
@@ -265,7 +266,6 @@ class PreparedLBS:
     __slots__ = (
         "basis",
         "bottom",
-        "eye",
         "level_inv",
         "level_perm",
         "levels",
@@ -361,11 +361,12 @@ def prepare_lbs(
         ]
     )
     prep.basis = vert.to(dt).contiguous()
-    prep.offset = v_template.to(d64).T.reshape(-1).to(dt)
+    # the features are (R_j - I): the constant -I part moves into the offset, so the GEMM takes R_j as is
+    eye_feat = torch.eye(3, dtype=d64, device=dev).reshape(-1).repeat(n - 1)
+    prep.offset = (v_template.to(d64).T.reshape(-1) - eye_feat @ vert[k:]).to(dt)
     prep.n_betas = k
     prep.weights_t = lbs_weights.T[order].contiguous()
     prep.weight_deficit = (1.0 - lbs_weights.to(d64).sum(1)).to(dt)
-    prep.eye = torch.eye(3, dtype=dt, device=dev)
     prep.bottom = torch.tensor([[0.0, 0.0, 0.0, 1.0]], dtype=dt, device=dev)
     out_levels = []
     start = 1
@@ -414,13 +415,13 @@ def lbs_prepared(
         raise ValueError(f"lbs: {k} shape coefficients but only {prep.n_betas} shape directions")
     if transl is None:
         transl = betas.new_zeros(b, 3)
-    rot = axis_angle_to_matrix(pose.reshape(b, n, 3)[:, prep.level_perm])  # (B, J, 3, 3) level order
-    feats = (rot[:, 1:] - prep.eye).reshape(b, -1)  # (B, 9 (J - 1)), eq. 3.10
+    rot = axis_angle_to_matrix(pose.reshape(b, n, 3).index_select(1, prep.level_perm))  # (B, J, 3, 3) level order
     if k < prep.n_betas:
         betas = torch.nn.functional.pad(betas, (0, prep.n_betas - k))  # zero rows: the same sums
-    v_posed = torch.addmm(prep.offset, torch.cat([betas, feats], dim=1), prep.basis)  # eqs. 3.9-3.10, planar
-    v_posed = v_posed.reshape(b, 1, 3, -1)
-    jj = torch.addmm(prep.joint0, torch.cat([transl, betas], dim=1), prep.joint_t)
+    # [transl, betas, R_1..R_{J-1} flattened]; the pose features (R_j - I) of eq. 3.10 have their -I in offset
+    x = torch.cat([transl, betas, rot[:, 1:].reshape(b, -1)], dim=1)
+    v_posed = torch.addmm(prep.offset, x[:, 3:], prep.basis).reshape(b, 1, 3, -1)  # eqs. 3.9-3.10, planar
+    jj = torch.addmm(prep.joint0, x[:, : 3 + prep.n_betas], prep.joint_t)
     rest, offsets, inv = jj[:, : 3 * n], jj[:, 3 * n : 6 * n], jj[:, 6 * n :]
     # local transforms [[R_j, J_j - J_parent(j)], [0, 1]] (root: [R_0, J_0 + transl]), 4x4
     local = torch.cat([torch.cat([rot, offsets.reshape(b, n, 3, 1)], dim=3), prep.bottom.expand(b, n, 1, 4)], dim=2)
@@ -434,7 +435,8 @@ def lbs_prepared(
     t = torch.matmul(a.reshape(b, n, 16)[:, :, :12].transpose(1, 2), prep.weights_t).reshape(b, 3, 4, -1)
     out = torch.addcmul(t[:, :, 3], transl[:, :, None], prep.weight_deficit)  # exact transl where sum_j w != 1
     for c in range(3):
-        out = torch.addcmul(out, t[:, :, c], v_posed[:, :, c])
+        out.addcmul_(t[:, :, c], v_posed[:, :, c])  # in place on a fresh tensor: no allocation, autograd-safe
     vertices = out.transpose(1, 2).contiguous()
     joints_lvl = g[:, :, :3, 3]
-    return vertices, joints_lvl[:, prep.level_inv], a[:, prep.level_inv], rest.reshape(b, n, 3), joints_lvl
+    joints = joints_lvl.index_select(1, prep.level_inv)
+    return vertices, joints, a.index_select(1, prep.level_inv), rest.reshape(b, n, 3), joints_lvl
