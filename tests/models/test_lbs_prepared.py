@@ -8,6 +8,7 @@ rotation matrices; results must agree to 1e-12 m (float64), far inside the 1e-9 
 from __future__ import annotations
 
 import sys
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -200,8 +201,10 @@ def test_jacfwd_and_jacrev_match_finite_differences(model_file):
         out = model(x[None, :10], x[None, 13:58], x[None, 10:13], x[None, 58:])
         return torch.cat([out.vertices[0, ::7].reshape(-1), out.keypoints[0].reshape(-1)])
 
-    jf = torch.func.jacfwd(f)(x0)
-    jr = torch.func.jacrev(f)(x0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", UserWarning)  # e.g. "no batching rule": a slow per-sample fallback
+        jf = torch.func.jacfwd(f)(x0)
+        jr = torch.func.jacrev(f)(x0)
     eps = 1e-6
     eye = torch.eye(x0.numel(), dtype=D)
     fd = torch.stack([(f(x0 + eps * e) - f(x0 - eps * e)) / (2 * eps) for e in eye], dim=1)
@@ -217,7 +220,9 @@ def test_vmap_over_frames_equals_the_batched_call(model_file):
         out = model(b[None], p[None, 3:], p[None, :3], t[None])
         return out.vertices[0], out.keypoints[0]
 
-    v, k = torch.func.vmap(one)(betas, pose, transl)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", UserWarning)
+        v, k = torch.func.vmap(one)(betas, pose, transl)
     out = model(betas, pose[:, 3:], pose[:, :3], transl)
     torch.testing.assert_close(v, out.vertices, atol=1e-12, rtol=0)
     torch.testing.assert_close(k, out.keypoints, atol=1e-12, rtol=0)

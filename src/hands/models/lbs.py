@@ -435,7 +435,7 @@ def lbs_prepared(
     t = torch.matmul(a.reshape(b, n, 16)[:, :, :12].transpose(1, 2), prep.weights_t).reshape(b, 3, 4, -1)
     out = torch.addcmul(t[:, :, 3], transl[:, :, None], prep.weight_deficit)  # exact transl where sum_j w != 1
     for c in range(3):
-        out.addcmul_(t[:, :, c], v_posed[:, :, c])  # in place on a fresh tensor: no allocation, autograd-safe
+        out = torch.addcmul(out, t[:, :, c], v_posed[:, :, c])  # (not in place: vmap/jacfwd batch addcmul only)
     vertices = out.transpose(1, 2).contiguous()
     joints_lvl = g[:, :, :3, 3]
     joints = joints_lvl.index_select(1, prep.level_inv)
