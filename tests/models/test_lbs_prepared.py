@@ -233,3 +233,16 @@ def test_zero_pose_zero_shape_gives_the_exact_template(model_file):
     out = model()
     torch.testing.assert_close(out.vertices[0], model.v_template, atol=1e-15, rtol=0)
     assert torch.equal(out.transforms[0, :, 3], torch.tensor([0.0, 0.0, 0.0, 1.0], dtype=D).expand(16, 4))
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_rodrigues_derivatives_at_exactly_zero_are_finite_and_exact(dtype):
+    # the branch-free sinc form: first derivatives at w = 0 are the skew generators, in both dtypes
+    jac = torch.func.jacfwd(axis_angle_to_matrix)(torch.zeros(3, dtype=dtype))
+    gens = torch.stack(
+        [torch.linalg.cross(torch.eye(3, dtype=dtype)[i].expand(3, 3), torch.eye(3, dtype=dtype)) for i in range(3)]
+    )
+    assert torch.isfinite(jac).all()
+    torch.testing.assert_close(jac.permute(2, 1, 0), gens, atol=0, rtol=0)
+    hess = torch.func.jacfwd(torch.func.jacrev(axis_angle_to_matrix))(torch.zeros(3, dtype=dtype))
+    assert torch.isfinite(hess).all()

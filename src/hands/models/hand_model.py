@@ -175,7 +175,8 @@ class HandModel(nn.Module):
             return torch.zeros(b, n, dtype=dt, device=dev)
 
         betas, pose, global_orient, transl = (
-            None if t is None else t.to(dtype=dt, device=dev) for t in (betas, pose, global_orient, transl)
+            t if t is None or (t.dtype == dt and t.device == dev) else t.to(dtype=dt, device=dev)
+            for t in (betas, pose, global_orient, transl)
         )
         betas = zeros(self.n_betas) if betas is None else betas
         if betas.dim() != 2 or betas.shape[1] > self.n_betas:

@@ -433,9 +433,11 @@ def lbs_prepared(
     a = torch.matmul(g, inv.reshape(b, n, 4, 4))  # A_j = G_j [[I, -J_j], [0, 1]]
     # skinning, eq. 3.11: per vertex T = sum_j w_vj A_j[:3] as 12 planes (B, 3, 4, V), then T [v; 1]
     t = torch.matmul(a.reshape(b, n, 16)[:, :, :12].transpose(1, 2), prep.weights_t).reshape(b, 3, 4, -1)
-    out = torch.addcmul(t[:, :, 3], transl[:, :, None], prep.weight_deficit)  # exact transl where sum_j w != 1
-    for c in range(3):
-        out = torch.addcmul(out, t[:, :, c], v_posed[:, :, c])  # (not in place: vmap/jacfwd batch addcmul only)
+    t0, t1, t2, t3 = t.unbind(2)
+    x, y, z = v_posed.unbind(2)
+    # (out of place: vmap/jacfwd have batching rules for addcmul, not for addcmul_)
+    out = torch.addcmul(t3, transl[:, :, None], prep.weight_deficit)  # exact translation where sum_j w != 1
+    out = torch.addcmul(torch.addcmul(torch.addcmul(out, t0, x), t1, y), t2, z)
     vertices = out.transpose(1, 2).contiguous()
     joints_lvl = g[:, :, :3, 3]
     joints = joints_lvl.index_select(1, prep.level_inv)

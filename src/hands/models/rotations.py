@@ -22,6 +22,8 @@ conversions from matrices are numerically stable near angle 0 and near pi.
 
 from __future__ import annotations
 
+import math
+
 import torch
 from torch import Tensor
 
@@ -75,8 +77,10 @@ def skew(v: Tensor) -> Tensor:
 def axis_angle_to_matrix(axis_angle: Tensor) -> Tensor:
     """Rodrigues' formula ``R = I + sin(t)/t [w]_x + (1 - cos t)/t^2 [w]_x^2`` with ``t = |w|``.
 
-    Smooth at ``w = 0`` (Taylor expansion of both coefficients; ``(1 - cos t)/t^2`` is evaluated as
-    ``2 sin^2(t/2)/t^2`` to avoid cancellation).
+    Evaluated as ``R = cos(t) I + a [w]_x + b w w^T`` with ``a = sin(t)/t = sinc(t/pi)`` and
+    ``b = (1 - cos t)/t^2 = 2 sin^2(t/2)/t^2 = sinc(t/(2 pi))^2 / 2`` (no cancellation), ``cos t = 1 - b t^2``.
+    Smooth at ``w = 0`` with exact derivatives there (``sinc`` is smooth; ``t = sqrt(t^2 + tiny)`` with a
+    ``tiny`` below every representable ``t^2`` that matters keeps ``dt/dw`` finite), no branch.
 
     Args:
         axis_angle: ``(..., 3)`` axis-angle in radians.
@@ -90,23 +94,22 @@ def axis_angle_to_matrix(axis_angle: Tensor) -> Tensor:
         True
     """
     _check_last(axis_angle, (3,), "axis_angle")
-    # Expanded form R = c I + a [w]_x + b w w^T with c = 1 - b t^2 (= cos t): the coefficients (a, b) of all
-    # rotations in one (..., 2) tensor, c I + a [w]_x as one small matmul, b w w^T as one fused multiply-add.
+    # the coefficients (a, b) of all rotations in one (..., 2) tensor, c I + a [w]_x as one small matmul,
+    # b w w^T as one fused multiply-add: ~12 tensor operations for any number of rotations
     w = axis_angle
     t2 = (w * w).sum(-1, keepdim=True)  # (..., 1)
-    small = t2 < _SMALL_ANGLE2
-    t = torch.sqrt(torch.where(small, 1.0, t2))
     c = _coeffs(w)
-    # large angles: (sin t / t, 2 (sin(t/2) / t)^2); small: Taylor series 1 - t^2/6 + t^4/120, 1/2 - t^2/24 + t^4/720
-    q = torch.sin(t * c[0]) / t
-    ab = torch.where(small, torch.addcmul(c[3], t2, torch.addcmul(c[4], t2, c[5])), q * torch.addcmul(c[1], q, c[2]))
+    # the tiny offset under the root (no-op in the last bit for t^2 >= 1e-20) keeps dt/dw = w/t finite at w = 0
+    s = torch.sinc(torch.sqrt(t2 + c[0]) * c[1])
+    ab = s * torch.addcmul(c[2], s, c[3])
     b = ab[..., 1:]
-    lin = torch.cat([1.0 - b * t2, ab[..., :1] * w], dim=-1) @ c[6]  # (..., 9): c I + a [w]_x, row-major
+    lin = torch.cat([1.0 - b * t2, ab[..., :1] * w], dim=-1) @ c[4]  # (..., 9): c I + a [w]_x, row-major
     bw = b * w
     return torch.addcmul(lin.reshape(*w.shape[:-1], 3, 3), bw[..., :, None], w[..., None, :])
 
 
 _CONST_CACHE: dict[tuple[torch.dtype, torch.device], tuple[Tensor, ...]] = {}
+_TINY = {torch.float64: 1e-40, torch.float32: 1e-30}
 
 
 def _rodrigues_basis() -> list[list[float]]:
@@ -131,12 +134,10 @@ def _coeffs(like: Tensor) -> tuple[Tensor, ...]:
                 return torch.tensor(v, dtype=like.dtype, device=like.device)
 
             out = _CONST_CACHE[key] = (
-                mk([1.0, 0.5]),  # angle multipliers for sin
-                mk([1.0, 0.0]),  # (a, b) = q * (D + C q): a = q0, b = 2 q1^2
-                mk([0.0, 2.0]),
-                mk([1.0, 0.5]),  # Taylor constant terms
-                mk([-1.0 / 6.0, -1.0 / 24.0]),  # t^2 terms
-                mk([1.0 / 120.0, 1.0 / 720.0]),  # t^4 terms
+                mk(_TINY[like.dtype] if like.dtype in _TINY else 1e-30),
+                mk([1.0 / math.pi, 0.5 / math.pi]),  # sinc arguments
+                mk([1.0, 0.0]),  # (a, b) = s * (D + C s): a = s0, b = s1^2 / 2
+                mk([0.0, 0.5]),
                 mk(_rodrigues_basis()),  # (4, 9)
             )
     return out
