@@ -169,7 +169,10 @@ class HandModel(nn.Module):
             :class:`HandOutput`.
         """
         b = _batch_size(betas, pose, global_orient, transl)
-        dt, dev = self.v_template.dtype, self.v_template.device
+        prep = self._lbs_prep
+        if prep.basis is not self._lbs_basis:  # buffers moved/cast (.to) or swapped (functional_call)
+            prep = self._lbs_prep = prep.with_tensors({k: getattr(self, f"_lbs_{k}") for k in self._lbs_names})
+        dt, dev = prep.basis.dtype, prep.basis.device
 
         def zeros(n: int) -> torch.Tensor:
             return torch.zeros(b, n, dtype=dt, device=dev)
@@ -178,9 +181,9 @@ class HandModel(nn.Module):
             t if t is None or (t.dtype == dt and t.device == dev) else t.to(dtype=dt, device=dev)
             for t in (betas, pose, global_orient, transl)
         )
-        betas = zeros(self.n_betas) if betas is None else betas
-        if betas.dim() != 2 or betas.shape[1] > self.n_betas:
-            raise ValueError(f"HandModel: betas must be (B, K<={self.n_betas}), got {tuple(betas.shape)}")
+        betas = zeros(prep.n_betas) if betas is None else betas
+        if betas.dim() != 2 or betas.shape[1] > prep.n_betas:
+            raise ValueError(f"HandModel: betas must be (B, K<={prep.n_betas}), got {tuple(betas.shape)}")
         if pose is None:
             pose = zeros(45 if self.pose_space == "axis-angle" else self.hands_components.shape[0])
         global_orient = zeros(3) if global_orient is None else global_orient
@@ -189,9 +192,6 @@ class HandModel(nn.Module):
             if t.dim() != 2 or t.shape[1] != 3:
                 raise ValueError(f"HandModel: {name} must be (B, 3), got {tuple(t.shape)}")
         full_pose = torch.cat([global_orient, self.articulation(pose)], dim=1)
-        prep = self._lbs_prep
-        if prep.basis is not self._lbs_basis:  # buffers moved/cast (.to) or swapped (functional_call)
-            prep = self._lbs_prep = prep.with_tensors({k: getattr(self, f"_lbs_{k}") for k in self._lbs_names})
         vertices, joints, transforms, rest_joints, _ = lbs_prepared(prep, betas, full_pose, transl)
         keypoints = torch.cat([joints, vertices.index_select(1, self.fingertip_ids)], dim=1).index_select(
             1, self._kp_index

@@ -103,7 +103,9 @@ def axis_angle_to_matrix(axis_angle: Tensor) -> Tensor:
     s = torch.sinc(torch.sqrt(t2 + c[0]) * c[1])
     ab = s * torch.addcmul(c[2], s, c[3])
     b = ab[..., 1:]
-    lin = torch.cat([1.0 - b * t2, ab[..., :1] * w], dim=-1) @ c[4]  # (..., 9): c I + a [w]_x, row-major
+    lin = (
+        torch.cat([torch.addcmul(c[5], b, t2, value=-1.0), ab[..., :1] * w], dim=-1) @ c[4]
+    )  # c = 1 - b t^2  # (..., 9): c I + a [w]_x, row-major
     bw = b * w
     return torch.addcmul(lin.reshape(*w.shape[:-1], 3, 3), bw[..., :, None], w[..., None, :])
 
@@ -139,6 +141,7 @@ def _coeffs(like: Tensor) -> tuple[Tensor, ...]:
                 mk([1.0, 0.0]),  # (a, b) = s * (D + C s): a = s0, b = s1^2 / 2
                 mk([0.0, 0.5]),
                 mk(_rodrigues_basis()),  # (4, 9)
+                mk(1.0),
             )
     return out
 
