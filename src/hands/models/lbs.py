@@ -254,9 +254,11 @@ class PreparedLBS:
     * The joints are a second small GEMM: ``[transl (3), betas (K)] @ joint_t + joint0`` with ``joint_t
       (3 + K, 22 J)``: the rest joints ``J(beta)`` in MANO order (``3 J``), then in level order the local chain
       offsets ``J_j(beta) - J_parent(j)(beta)`` with ``transl`` added to the root's (``3 J``) and the flattened
-      ``[[I, -J_j(beta)], [0, 1]]`` (``16 J``): ``J_regressor`` folded into the shape basis.
-    * ``weights_t (J, V)`` = ``lbs_weights`` transposed, rows in level order; ``weight_deficit (V,)`` =
-      ``1 - sum_j w_vj`` (exact translation for weights that do not sum to exactly 1).
+      ``[[I, -J_j(beta)], [0, 1]]`` (``16 J``) — ``J_regressor`` folded into the shape basis — and
+      ``[0 | transl]`` flattened (12).
+    * ``weights_t (J + 1, V)`` = ``lbs_weights`` transposed, rows in level order, plus a row ``1 - sum_j w_vj``
+      that skins a pure-translation "joint" ``[0 | transl]`` (exact translation for weights that do not sum
+      to exactly 1).
     * ``levels``: per depth ``d >= 1`` the level-order slice ``(start, stop)`` of its joints and the positions
       of their parents inside level ``d - 1`` (``None`` when they are exactly that level in order, or the root).
 
@@ -274,7 +276,6 @@ class PreparedLBS:
         "joint0",
         "joint_t",
         "offset",
-        "weight_deficit",
         "weights_t",
     )
 
@@ -348,7 +349,12 @@ def prepare_lbs(
     )
     shape_part = torch.cat([jsd[:, inv_order].reshape(k, -1), (diff @ jsd).reshape(k, -1), inv_s.reshape(k, -1)], dim=1)
     joint_t = torch.cat([joint_t, shape_part], dim=0)  # (3 + K, J (3 + 3 + 16))
+    # + 12 columns: the pure translation [0 | transl] as a flattened 3x4 (an extra "joint" for skinning)
+    tvec = torch.zeros(3 + k, 3, 4, dtype=d64, device=dev)
+    tvec[[0, 1, 2], [0, 1, 2], 3] = 1.0
+    joint_t = torch.cat([joint_t, tvec.reshape(3 + k, 12)], dim=1)
     joint0 = torch.cat([j0[inv_order].reshape(-1), (diff @ j0).reshape(-1), inv0.reshape(-1)])
+    joint0 = torch.cat([joint0, torch.zeros(12, dtype=d64, device=dev)])
     prep.joint_t = joint_t.to(dt).contiguous()
     prep.joint0 = joint0.to(dt)
     # shape and pose correctives in one GEMM: rows [betas (K), pose features (9 (J-1), level order)], columns
@@ -365,8 +371,9 @@ def prepare_lbs(
     eye_feat = torch.eye(3, dtype=d64, device=dev).reshape(-1).repeat(n - 1)
     prep.offset = (v_template.to(d64).T.reshape(-1) - eye_feat @ vert[k:]).to(dt)
     prep.n_betas = k
-    prep.weights_t = lbs_weights.T[order].contiguous()
-    prep.weight_deficit = (1.0 - lbs_weights.to(d64).sum(1)).to(dt)
+    # level-order rows + one row 1 - sum_j w_vj for the translation "joint" (exact transl where sum_j w != 1)
+    deficit = 1.0 - lbs_weights.to(d64).sum(1)
+    prep.weights_t = torch.cat([lbs_weights.to(d64).T[order], deficit[None]]).to(dt).contiguous()
     prep.bottom = torch.tensor([[0.0, 0.0, 0.0, 1.0]], dtype=dt, device=dev)
     out_levels = []
     start = 1
@@ -422,7 +429,7 @@ def lbs_prepared(
     x = torch.cat([transl, betas, rot[:, 1:].reshape(b, -1)], dim=1)
     v_posed = torch.addmm(prep.offset, x[:, 3:], prep.basis).reshape(b, 1, 3, -1)  # eqs. 3.9-3.10, planar
     jj = torch.addmm(prep.joint0, x[:, : 3 + prep.n_betas], prep.joint_t)
-    rest, offsets, inv = jj[:, : 3 * n], jj[:, 3 * n : 6 * n], jj[:, 6 * n :]
+    rest, offsets, inv, tvec = jj[:, : 3 * n], jj[:, 3 * n : 6 * n], jj[:, 6 * n : 22 * n], jj[:, 22 * n :]
     # local transforms [[R_j, J_j - J_parent(j)], [0, 1]] (root: [R_0, J_0 + transl]), 4x4
     local = torch.cat([torch.cat([rot, offsets.reshape(b, n, 3, 1)], dim=3), prep.bottom.expand(b, n, 1, 4)], dim=2)
     chain = [local[:, :1]]  # global transforms G, per level
@@ -432,12 +439,12 @@ def lbs_prepared(
     g = torch.cat(chain, dim=1)  # (B, J, 4, 4) level order
     a = torch.matmul(g, inv.reshape(b, n, 4, 4))  # A_j = G_j [[I, -J_j], [0, 1]]
     # skinning, eq. 3.11: per vertex T = sum_j w_vj A_j[:3] as 12 planes (B, 3, 4, V), then T [v; 1]
-    t = torch.matmul(a.reshape(b, n, 16)[:, :, :12].transpose(1, 2), prep.weights_t).reshape(b, 3, 4, -1)
+    a12 = torch.cat([a.reshape(b, n, 16)[:, :, :12], tvec[:, None]], dim=1)  # + the translation "joint"
+    t = torch.matmul(a12.transpose(1, 2), prep.weights_t).reshape(b, 3, 4, -1)
     t0, t1, t2, t3 = t.unbind(2)
     x, y, z = v_posed.unbind(2)
     # (out of place: vmap/jacfwd have batching rules for addcmul, not for addcmul_)
-    out = torch.addcmul(t3, transl[:, :, None], prep.weight_deficit)  # exact translation where sum_j w != 1
-    out = torch.addcmul(torch.addcmul(torch.addcmul(out, t0, x), t1, y), t2, z)
+    out = torch.addcmul(torch.addcmul(torch.addcmul(t3, t0, x), t1, y), t2, z)
     vertices = out.transpose(1, 2).contiguous()
     joints_lvl = g[:, :, :3, 3]
     joints = joints_lvl.index_select(1, prep.level_inv)
