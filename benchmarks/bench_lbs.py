@@ -157,13 +157,12 @@ def main() -> None:
     ap.add_argument("--dtypes", nargs="+", default=["float32", "float64"], choices=["float32", "float64"])
     ap.add_argument(
         "--clock",
-        default="cpu",
-        choices=["cpu", "wall"],
-        help="cpu: process CPU time (robust to other load on a shared machine; with 2 threads it is the CPU "
-        "cost of both); wall: elapsed time",
+        default="auto",
+        choices=["auto", "cpu", "wall"],
+        help="cpu: process CPU time (robust to other load on a shared machine, but with several threads it "
+        "sums them); wall: elapsed time; auto: cpu for 1 thread, wall for more",
     )
     args = ap.parse_args()
-    clock = time.process_time if args.clock == "cpu" else time.perf_counter
     data = random_mano_sized() if args.model == "random" else load_hand_model_data(args.model)
     print(
         f"model: {data.source} (V={data.n_vertices}), torch {torch.__version__}, median of {args.repeats} "
@@ -185,6 +184,8 @@ def main() -> None:
                 dv = (model(betas, pose, go, tr).vertices - base(betas, go, pose, tr)[0]).abs().max().item()
             for th in args.threads:
                 torch.set_num_threads(th)
+                cpu = args.clock == "cpu" or (args.clock == "auto" and th == 1)
+                clock = time.process_time if cpu else time.perf_counter
                 inner = max(2, 100 // b)
                 with torch.no_grad():
                     t_ours, t_base = _median_times(
@@ -196,15 +197,15 @@ def main() -> None:
                         inner,
                         clock,
                     )
-                rows.append((dname, b, th, t_ours, t_base, dv))
+                rows.append((dname, b, th, t_ours, t_base, dv, "cpu" if cpu else "wall"))
     print(
         f"{'dtype':>8} | {'batch':>5} | {'thr':>3} | {'ours ms':>8} | {'smplx ms':>8} | {'smplx/ours':>10} | max |dv| m"
     )
     print("-" * 78)
-    for dname, b, th, t_ours, t_base, dv in rows:
+    for dname, b, th, t_ours, t_base, dv, ck in rows:
         print(
             f"{dname:>8} | {b:>5} | {th:>3} | {1e3 * t_ours:>8.3f} | {1e3 * t_base:>8.3f} | "
-            f"{t_base / t_ours:>9.2f}x | {dv:.1e}"
+            f"{t_base / t_ours:>9.2f}x | {dv:.1e}    | {ck}"
         )
 
 

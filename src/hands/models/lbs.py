@@ -252,7 +252,7 @@ class PreparedLBS:
       ``R = I`` (so the features ``R_j - I`` need no subtraction); the vertices are *planar* (all x, all y,
       all z), so skinning is a multiply-and-sum over contiguous rows.
     * The joints are a second small GEMM: ``[transl (3), betas (K)] @ joint_t + joint0`` with ``joint_t
-      (3 + K, 22 J)``: the rest joints ``J(beta)`` in MANO order (``3 J``), then in level order the local chain
+      (3 + K, 22 J + 12)``: the rest joints ``J(beta)`` in MANO order (``3 J``), then in level order the local chain
       offsets ``J_j(beta) - J_parent(j)(beta)`` with ``transl`` added to the root's (``3 J``) and the flattened
       ``[[I, -J_j(beta)], [0, 1]]`` (``16 J``) — ``J_regressor`` folded into the shape basis — and
       ``[0 | transl]`` flattened (12).
