@@ -10,6 +10,10 @@ Conventions (MANO / SMPL):
     * ``parents[0] == -1`` and ``parents[j] < j`` (topologically sorted kinematic tree).
     * Rotations act on column vectors: ``x' = R x``; axis-angle becomes a matrix by
       :func:`hands.models.rotations.axis_angle_to_matrix` (the project's one Rodrigues formula).
+
+Two entry points: :func:`lbs` (the readable reference: shape, joints, pose correctives, chain, skinning)
+and the hot path :func:`prepare_lbs` once per model + :func:`lbs_prepared` per call (what
+:class:`~hands.models.HandModel` runs; same results to ~1e-16 m in float64, tested against :func:`lbs`).
 """
 
 from __future__ import annotations
@@ -243,8 +247,8 @@ class PreparedLBS:
     """Model arrays rearranged once for :func:`lbs_prepared` (the hot path of :class:`~hands.models.HandModel`).
 
     Joints are kept in *level order* (root, then every joint of depth 1, depth 2, ...; within a level by
-    joint index), so each level of the kinematic chain is one batched matmul on a contiguous slice, and the
-    blend bases are stored pre-transposed so that shape and pose correctives are two GEMMs:
+    joint index), so each level of the kinematic chain is one batched matmul on a contiguous slice, and
+    everything linear in the inputs is precomputed as two GEMM right-hand sides:
 
     * ``level_perm (J,)``: level-order position -> joint index; ``level_inv (J,)`` its inverse.
     * Shape and pose correctives are one GEMM: ``[betas (K), R_1..R_{J-1} flattened (level order)] @ basis +
@@ -398,10 +402,11 @@ def lbs_prepared(
     """:func:`lbs` on a :class:`PreparedLBS`, plus the translation and the shaped rest joints.
 
     Same results as :func:`lbs` followed by adding ``transl`` (to rounding: ~1e-16 m in float64), in about
-    40 tensor operations for any batch size: no Python loop over joints, shape and pose correctives as two
-    GEMMs, the chain composed one tree level at a time (one batched matmul per level), skinning as one
-    ``(B, 12, J) @ (J, V)`` matmul over flattened 3x4 transforms and three multiply-adds on planar
-    coordinates. Differentiable and usable under ``torch.func`` (``jacfwd``, ``jacrev``, ``vmap``).
+    30 tensor operations (plus views) for any batch size: no Python loop over joints, shape + pose
+    correctives as one GEMM and the joints as another, the chain composed one tree level at a time (one
+    batched matmul per level), skinning as one ``(B, 12, J + 1) @ (J + 1, V)`` matmul over flattened 3x4
+    transforms and three multiply-adds on planar coordinates. Differentiable and usable under ``torch.func``
+    (``jacfwd``, ``jacrev``, ``vmap``; no op without a batching rule).
 
     Args:
         prep: from :func:`prepare_lbs` (its tensors' dtype/device are the computation's).
