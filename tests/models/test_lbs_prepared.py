@@ -246,3 +246,12 @@ def test_rodrigues_derivatives_at_exactly_zero_are_finite_and_exact(dtype):
     torch.testing.assert_close(jac.permute(2, 1, 0), gens, atol=0, rtol=0)
     hess = torch.func.jacfwd(torch.func.jacrev(axis_angle_to_matrix))(torch.zeros(3, dtype=dtype))
     assert torch.isfinite(hess).all()
+
+
+def test_load_state_dict_rebuilds_the_prepared_layouts(model_file):
+    model = _model(model_file)
+    state = model.state_dict()
+    state["v_template"] = state["v_template"] + torch.tensor([0.01, 0.0, 0.0], dtype=D)
+    model.load_state_dict(state)
+    out = model()
+    torch.testing.assert_close(out.vertices[0], state["v_template"], atol=1e-15, rtol=0)

@@ -104,7 +104,18 @@ class HandModel(nn.Module):
         # J(beta) = J(0) + (J_regressor S) beta, precomputed (16, 3, K)
         self.register_buffer("joint_shapedirs", torch.einsum("jv,vck->jck", self.J_regressor, self.shapedirs))
         self._parents_tuple = tuple(int(p) for p in data.parents)
-        # the LBS hot path's precomputed layouts (hands.models.lbs.PreparedLBS), as buffers so .to() moves them
+        self._prepare_lbs()
+        # loading a state dict replaces the model arrays: derive the hot path's layouts from them again
+        self.register_load_state_dict_post_hook(lambda module, _incompatible: module._prepare_lbs())
+        kp_idx = [j if j >= 0 else 16 + TIP_KP21.index(k) for k, j in enumerate(KP21_FROM_MANO16)]
+        self.register_buffer("_kp_index", torch.tensor(kp_idx, dtype=torch.long), persistent=False)
+
+    def _prepare_lbs(self) -> None:
+        """(Re)build the LBS hot path's layouts (:class:`hands.models.lbs.PreparedLBS`) from the model buffers.
+
+        They are non-persistent buffers (so ``.to()`` moves/casts them); call this after changing the model
+        arrays in place.
+        """
         prep = prepare_lbs(
             self.v_template, self.shapedirs, self.posedirs, self.J_regressor, self._parents_tuple, self.lbs_weights
         )
@@ -112,8 +123,6 @@ class HandModel(nn.Module):
         self._lbs_names = tuple(prep.tensors())
         for name, t in prep.tensors().items():
             self.register_buffer(f"_lbs_{name}", t, persistent=False)
-        kp_idx = [j if j >= 0 else 16 + TIP_KP21.index(k) for k, j in enumerate(KP21_FROM_MANO16)]
-        self.register_buffer("_kp_index", torch.tensor(kp_idx, dtype=torch.long), persistent=False)
 
     @property
     def n_vertices(self) -> int:
