@@ -169,6 +169,18 @@ class BoneSpheres(nn.Module):
         ij = [(i, j) for i in range(n + 1) for j in range(n + 1 - i)]
         bary = torch.tensor([(i / n, j / n, 1.0 - (i + j) / n) for i, j in ij], dtype=dt)
         self.register_buffer("bary", bary)
+        # the grid points shared by neighbouring faces (corners, edge points) once: the same point set, ~2x fewer
+        # distances in radii(); a point is identified by its (vertex, integer weight) pairs
+        fv = model.faces.cpu().numpy()
+        wi = np.array([(i, j, n - i - j) for i, j in ij])
+        verts = np.broadcast_to(fv[:, None, :], (len(fv), len(ij), 3)).reshape(-1, 3)
+        wts = np.broadcast_to(wi[None], (len(fv), len(ij), 3)).reshape(-1, 3)
+        ids = np.where(wts > 0, verts, -1)
+        order = np.argsort(ids, axis=1)
+        key = np.concatenate([np.take_along_axis(ids, order, 1), np.take_along_axis(wts, order, 1)], axis=1)
+        first = np.sort(np.unique(key, axis=0, return_index=True)[1])
+        self.register_buffer("surface_vertices", torch.tensor(verts[first], dtype=torch.long), persistent=False)
+        self.register_buffer("surface_bary", bary.repeat(len(fv), 1)[torch.from_numpy(first)], persistent=False)
         kp_idx = [j if j >= 0 else 16 + TIP_KP21.index(k) for k, j in enumerate(KP21_FROM_MANO16)]
         self.register_buffer("_kp_index", torch.tensor(kp_idx, dtype=torch.long), persistent=False)
 
@@ -192,8 +204,7 @@ class BoneSpheres(nn.Module):
         """``(B, K')`` betas -> ``(B, S)`` radii in metres (0.95 x distance to the shaped rest surface)."""
         m = self.model
         v = m.v_template + torch.einsum("bk,vck->bvc", betas.to(m.v_template), m.shapedirs[..., : betas.shape[1]])
-        tri = v[:, m.faces]  # (B, F, 3, 3)
-        pts = torch.einsum("kt,bftc->bfkc", self.bary, tri).reshape(v.shape[0], -1, 3)
+        pts = torch.einsum("ut,butc->buc", self.surface_bary, v[:, self.surface_vertices])  # (B, U, 3) surface
         c = self.rest_centers(betas)
         return RADIUS_FACTOR * torch.cdist(c, pts).amin(dim=2)
 
