@@ -20,7 +20,7 @@ from torch import nn
 
 from hands.errors import ModelFileError
 from hands.models.keypoints import KP21_FROM_MANO16, TIP_KP21
-from hands.models.lbs import lbs
+from hands.models.lbs import lbs_prepared, prepare_lbs
 from hands.models.mano_io import HandModelData, hand_model_id, load_hand_model_data
 from hands.models.rotations import axis_angle_to_matrix
 
@@ -104,8 +104,25 @@ class HandModel(nn.Module):
         # J(beta) = J(0) + (J_regressor S) beta, precomputed (16, 3, K)
         self.register_buffer("joint_shapedirs", torch.einsum("jv,vck->jck", self.J_regressor, self.shapedirs))
         self._parents_tuple = tuple(int(p) for p in data.parents)
+        self._prepare_lbs()
+        # loading a state dict replaces the model arrays: derive the hot path's layouts from them again
+        self.register_load_state_dict_post_hook(lambda module, _incompatible: module._prepare_lbs())
         kp_idx = [j if j >= 0 else 16 + TIP_KP21.index(k) for k, j in enumerate(KP21_FROM_MANO16)]
         self.register_buffer("_kp_index", torch.tensor(kp_idx, dtype=torch.long), persistent=False)
+
+    def _prepare_lbs(self) -> None:
+        """(Re)build the LBS hot path's layouts (:class:`hands.models.lbs.PreparedLBS`) from the model buffers.
+
+        They are non-persistent buffers (so ``.to()`` moves/casts them); call this after changing the model
+        arrays in place.
+        """
+        prep = prepare_lbs(
+            self.v_template, self.shapedirs, self.posedirs, self.J_regressor, self._parents_tuple, self.lbs_weights
+        )
+        self._lbs_prep = prep
+        self._lbs_names = tuple(prep.tensors())
+        for name, t in prep.tensors().items():
+            self.register_buffer(f"_lbs_{name}", t, persistent=False)
 
     @property
     def n_vertices(self) -> int:
@@ -161,17 +178,21 @@ class HandModel(nn.Module):
             :class:`HandOutput`.
         """
         b = _batch_size(betas, pose, global_orient, transl)
-        dt, dev = self.v_template.dtype, self.v_template.device
+        prep = self._lbs_prep
+        if prep.basis is not self._lbs_basis:  # buffers moved/cast (.to) or swapped (functional_call)
+            prep = self._lbs_prep = prep.with_tensors({k: getattr(self, f"_lbs_{k}") for k in self._lbs_names})
+        dt, dev = prep.basis.dtype, prep.basis.device
 
         def zeros(n: int) -> torch.Tensor:
             return torch.zeros(b, n, dtype=dt, device=dev)
 
         betas, pose, global_orient, transl = (
-            None if t is None else t.to(dtype=dt, device=dev) for t in (betas, pose, global_orient, transl)
+            t if t is None or (t.dtype == dt and t.device == dev) else t.to(dtype=dt, device=dev)
+            for t in (betas, pose, global_orient, transl)
         )
-        betas = zeros(self.n_betas) if betas is None else betas
-        if betas.dim() != 2 or betas.shape[1] > self.n_betas:
-            raise ValueError(f"HandModel: betas must be (B, K<={self.n_betas}), got {tuple(betas.shape)}")
+        betas = zeros(prep.n_betas) if betas is None else betas
+        if betas.dim() != 2 or betas.shape[1] > prep.n_betas:
+            raise ValueError(f"HandModel: betas must be (B, K<={prep.n_betas}), got {tuple(betas.shape)}")
         if pose is None:
             pose = zeros(45 if self.pose_space == "axis-angle" else self.hands_components.shape[0])
         global_orient = zeros(3) if global_orient is None else global_orient
@@ -180,24 +201,9 @@ class HandModel(nn.Module):
             if t.dim() != 2 or t.shape[1] != 3:
                 raise ValueError(f"HandModel: {name} must be (B, 3), got {tuple(t.shape)}")
         full_pose = torch.cat([global_orient, self.articulation(pose)], dim=1)
-        vertices, joints, transforms = lbs(
-            betas,
-            full_pose,
-            self.v_template,
-            self.shapedirs,
-            self.posedirs,
-            self.J_regressor,
-            self._parents_tuple,
-            self.lbs_weights,
-        )
-        vertices = vertices + transl[:, None]
-        joints = joints + transl[:, None]
-        transforms = transforms.clone()
-        transforms[:, :, :3, 3] = transforms[:, :, :3, 3] + transl[:, None]
-        tips = vertices[:, self.fingertip_ids]
-        keypoints = torch.cat([joints, tips], dim=1)[:, self._kp_index]
-        rest_joints = self.rest_joints_mean + torch.einsum(
-            "bk,jck->bjc", betas, self.joint_shapedirs[..., : betas.shape[1]]
+        vertices, joints, transforms, rest_joints, _ = lbs_prepared(prep, betas, full_pose, transl)
+        keypoints = torch.cat([joints, vertices.index_select(1, self.fingertip_ids)], dim=1).index_select(
+            1, self._kp_index
         )
         return HandOutput(vertices, joints, keypoints, transforms, rest_joints=rest_joints, full_pose=full_pose)
 

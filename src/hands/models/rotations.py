@@ -22,6 +22,8 @@ conversions from matrices are numerically stable near angle 0 and near pi.
 
 from __future__ import annotations
 
+import math
+
 import torch
 from torch import Tensor
 
@@ -75,8 +77,10 @@ def skew(v: Tensor) -> Tensor:
 def axis_angle_to_matrix(axis_angle: Tensor) -> Tensor:
     """Rodrigues' formula ``R = I + sin(t)/t [w]_x + (1 - cos t)/t^2 [w]_x^2`` with ``t = |w|``.
 
-    Smooth at ``w = 0`` (Taylor expansion of both coefficients; ``(1 - cos t)/t^2`` is evaluated as
-    ``2 sin^2(t/2)/t^2`` to avoid cancellation).
+    Evaluated as ``R = cos(t) I + a [w]_x + b w w^T`` with ``a = sin(t)/t = sinc(t/pi)`` and
+    ``b = (1 - cos t)/t^2 = 2 sin^2(t/2)/t^2 = sinc(t/(2 pi))^2 / 2`` (no cancellation), ``cos t = 1 - b t^2``.
+    Smooth at ``w = 0`` with exact derivatives there (``sinc`` is smooth; ``t = sqrt(t^2 + tiny)`` with a
+    ``tiny`` below every representable ``t^2`` that matters keeps ``dt/dw`` finite), no branch.
 
     Args:
         axis_angle: ``(..., 3)`` axis-angle in radians.
@@ -90,15 +94,56 @@ def axis_angle_to_matrix(axis_angle: Tensor) -> Tensor:
         True
     """
     _check_last(axis_angle, (3,), "axis_angle")
-    t2 = (axis_angle * axis_angle).sum(-1)[..., None, None]
-    small = t2 < _SMALL_ANGLE2
-    t = torch.sqrt(torch.where(small, torch.ones_like(t2), t2))
-    a = torch.where(small, 1.0 - t2 / 6.0 + t2 * t2 / 120.0, torch.sin(t) / t)
-    half = torch.sin(0.5 * t) / t
-    b = torch.where(small, 0.5 - t2 / 24.0 + t2 * t2 / 720.0, 2.0 * half * half)
-    k = skew(axis_angle)
-    eye = torch.eye(3, dtype=axis_angle.dtype, device=axis_angle.device)
-    return eye + a * k + b * (k @ k)
+    # the coefficients (a, b) of all rotations in one (..., 2) tensor, c I + a [w]_x as one small matmul,
+    # b w w^T as one fused multiply-add: ~12 tensor operations for any number of rotations
+    w = axis_angle
+    t2 = (w * w).sum(-1, keepdim=True)  # (..., 1)
+    c = _coeffs(w)
+    # the tiny offset under the root (no-op in the last bit for t^2 >= 1e-20) keeps dt/dw = w/t finite at w = 0
+    s = torch.sinc(torch.sqrt(t2 + c[0]) * c[1])
+    ab = s * torch.addcmul(c[2], s, c[3])
+    b = ab[..., 1:]
+    lin = (
+        torch.cat([torch.addcmul(c[5], b, t2, value=-1.0), ab[..., :1] * w], dim=-1) @ c[4]
+    )  # c = 1 - b t^2  # (..., 9): c I + a [w]_x, row-major
+    bw = b * w
+    return torch.addcmul(lin.reshape(*w.shape[:-1], 3, 3), bw[..., :, None], w[..., None, :])
+
+
+_CONST_CACHE: dict[tuple[torch.dtype, torch.device], tuple[Tensor, ...]] = {}
+_TINY = {torch.float64: 1e-40, torch.float32: 1e-30}
+
+
+def _rodrigues_basis() -> list[list[float]]:
+    # rows: coefficient of c, a w_x, a w_y, a w_z in the 9 row-major entries of c I + a [w]_x
+    basis = [[0.0] * 9 for _ in range(4)]
+    for i in (0, 4, 8):
+        basis[0][i] = 1.0
+    for comp, entries in ((1, ((7, 1.0), (5, -1.0))), (2, ((2, 1.0), (6, -1.0))), (3, ((3, 1.0), (1, -1.0)))):
+        for i, v in entries:
+            basis[comp][i] = v
+    return basis
+
+
+def _coeffs(like: Tensor) -> tuple[Tensor, ...]:
+    """Constants of :func:`axis_angle_to_matrix` in like's dtype/device (made once, outside inference mode)."""
+    key = (like.dtype, like.device)
+    out = _CONST_CACHE.get(key)
+    if out is None:
+        with torch.inference_mode(False):
+
+            def mk(v):
+                return torch.tensor(v, dtype=like.dtype, device=like.device)
+
+            out = _CONST_CACHE[key] = (
+                mk(_TINY[like.dtype] if like.dtype in _TINY else 1e-30),
+                mk([1.0 / math.pi, 0.5 / math.pi]),  # sinc arguments
+                mk([1.0, 0.0]),  # (a, b) = s * (D + C s): a = s0, b = s1^2 / 2
+                mk([0.0, 0.5]),
+                mk(_rodrigues_basis()),  # (4, 9)
+                mk(1.0),
+            )
+    return out
 
 
 def axis_angle_to_quaternion(axis_angle: Tensor) -> Tensor:
