@@ -92,6 +92,23 @@ def test_rows_filter_and_set_change_the_config_hash(toy_project):
     assert {c.data.params["train.lr"] for c in computed} == {"0.05", "0.02"}
 
 
+def test_a_metric_returned_as_none_is_na_not_a_failure(toy_project, capsys):
+    """``None`` = undefined for this row (e.g. a 2-D-only method has no 3-D error): the row finishes, the cell reads
+    n/a and a claim on it cannot be checked; NaN stays an error (test_failure_isolation)."""
+    spec = toy_project / "experiments" / "table-T.1.yaml"
+    text = spec.read_text().replace(
+        "  - name: Slow lr\n    overrides:\n      train: {lr: 0.001}",
+        "  - name: Slow lr\n    overrides:\n      train: {lr: 0.001}\n      fail: {no_mae: true}",
+    )
+    spec.write_text(text)
+    assert reproduce(toy_project) == 0
+    run = runs(toy_project, **{"hands.row": "Slow lr"})[0]
+    assert run.info.status == "FINISHED" and "mae" not in run.data.metrics and "mse" in run.data.metrics
+    md = (toy_project / "tables" / "tiny" / "table-T.1.md").read_text()
+    line = next(x for x in md.splitlines() if x.startswith("| Slow lr |"))
+    assert "n/a" in line and "failed" not in line
+
+
 def test_failure_isolation(toy_project, capsys):
     spec = toy_project / "experiments" / "table-T.1.yaml"
     text = spec.read_text().replace(

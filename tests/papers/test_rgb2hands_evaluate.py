@@ -122,4 +122,15 @@ def test_a_2d_only_method_has_no_3d_metrics(frames):
     res = _perfect(frames)
     res.keypoints3d[:] = np.nan
     m, curves = ev.score(res, frames, "x", True, 40.0, 80.0)
-    assert "x_3d_mm" not in m and "x_pck3d" not in curves and "x_pck2d_auc" in m
+    assert m["x_3d_mm"] is None and m["x_pck3d_auc"] is None and "x_pck3d" not in curves
+    assert m["x_pck2d_auc"] == pytest.approx(1.0)
+
+
+def test_a_method_that_misses_every_frame_has_undefined_errors(frames):
+    res = _perfect(frames)
+    res.missed[:] = True
+    res.keypoints2d[:] = np.nan
+    res.keypoints3d[:] = np.nan
+    m, curves = ev.score(res, frames, "x", True, 40.0, 80.0)
+    assert m["x_2d_px"] is None and m["x_2d_px_256"] is None and m["x_3d_mm"] is None
+    assert m["x_missed"] == 2 and m["x_pck2d_auc"] == 0.0 and curves["x_pcf2d"][1].max() == 0.0

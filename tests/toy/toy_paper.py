@@ -19,7 +19,7 @@ DEFAULTS = {
     "data": {"n_train": 96, "n_test": 48, "dim": 4, "noise": 0.1},
     "model": {"hidden": 8},
     "train": {"lr": 0.05, "epochs": 3, "batch_size": 16},
-    "fail": {"raise": False, "nan": False, "sleep_s": 0.0, "marker": "", "bad_input": False},
+    "fail": {"raise": False, "nan": False, "sleep_s": 0.0, "marker": "", "bad_input": False, "no_mae": False},
     "trainer": {"accelerator": "cpu", "devices": 1},
 }
 METRICS = {
@@ -125,4 +125,5 @@ def run_row(config, context):
     history = MlflowClient(context.tracking_uri).get_metric_history(context.run_id, "train_loss")
     losses = [m.value for m in sorted(history, key=lambda m: (m.step, m.timestamp))]
     context.log_curve("loss", list(range(1, len(losses) + 1)), losses, "epoch", "training MSE")
-    return {"mse": float(np.mean(err**2)), "mae": float(np.mean(np.abs(err))), "train_loss": losses[-1]}
+    mae = None if config["fail"]["no_mae"] else float(np.mean(np.abs(err)))  # None: undefined for this row
+    return {"mse": float(np.mean(err**2)), "mae": mae, "train_loss": losses[-1]}

@@ -945,16 +945,27 @@ def _commit_label(commit: str, dirty: bool) -> str:
 
 
 def _check_metrics(metrics: Any, spec: Spec) -> dict[str, float]:
-    """``run_row``'s result as ``metric -> float``; every column's metric must be there and finite."""
+    """``run_row``'s result as ``metric -> float``; every column's metric must be there and finite.
+
+    A metric whose value is ``None`` is *undefined for this row* (a 2-D-only method has no 3-D error; a method that
+    gave no estimate on any frame has no mean error): it is left out, its cell reads "n/a" and claims that need it
+    cannot be checked. A NaN or infinite value is an error (a diverged training, a bug), never "n/a".
+    """
     if not isinstance(metrics, dict):
         raise TypeError(f"run_row returned {type(metrics).__name__}, expected a dict of metric -> number")
     out = {}
+    undefined = set()
     for key, value in metrics.items():
+        if value is None:
+            undefined.add(str(key))
+            continue
         try:
             out[str(key)] = float(value)
         except (TypeError, ValueError):
             raise TypeError(f"metric {key!r} is not a number: {value!r}") from None
     for col in spec.columns:
+        if col.key in undefined:
+            continue
         if col.key not in out:
             raise KeyError(f"run_row returned no metric '{col.key}'")
         if not math.isfinite(out[col.key]):

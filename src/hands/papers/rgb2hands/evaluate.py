@@ -55,9 +55,10 @@ def _errors(result: Any, frames: TwoHandFrames, all_joints_2d: bool) -> dict[str
     return {"e2": e2, "e3": e3, "mask2": mask2, "mask3": visible, "missed": missed, "has3d": np.array(has3d)}
 
 
-def _mean(e: np.ndarray, mask: np.ndarray, missed: np.ndarray) -> float:
+def _mean(e: np.ndarray, mask: np.ndarray, missed: np.ndarray) -> float | None:
+    """Mean over the scored joints of the frames with an estimate; None (undefined) when there is none."""
     m = mask & ~missed[:, None, None]
-    return float(e[m].mean()) if m.any() else float("nan")
+    return float(e[m].mean()) if m.any() else None
 
 
 def _curve_errors(e: np.ndarray, missed: np.ndarray) -> np.ndarray:
@@ -85,19 +86,20 @@ def score(
         ``(metrics, curves)``: metrics ``{prefix}_2d_px`` (evaluated image), ``{prefix}_2d_px_256``,
         ``{prefix}_3d_mm`` (absent for a 2-D-only method), ``{prefix}_missed`` (count), ``{prefix}_frames``
         (annotated frames scored), ``{prefix}_pck2d_auc``, ``{prefix}_pcf2d_auc``, ``{prefix}_pck3d_auc``,
-        ``{prefix}_pcf3d_auc``, ``{prefix}_runtime_ms`` (mean over all frames); curves ``{prefix}_pck2d`` etc. as
-        ``(thresholds, percentages)``.
+        ``{prefix}_pcf3d_auc``, ``{prefix}_runtime_ms`` (mean over all frames); a metric that is undefined for the
+        method is ``None`` (3-D for a 2-D-only method, mean errors when no annotated frame has an estimate: the
+        harness shows "n/a"); curves ``{prefix}_pck2d`` etc. as ``(thresholds, percentages)``.
     """
     e = _errors(result, frames, all_joints_2d)
     px_scale = REF_PX / frames.size[1]
     missed = e["missed"]
-    m: dict[str, float] = {
+    m: dict[str, float | None] = {
         f"{prefix}_2d_px": _mean(e["e2"], e["mask2"], missed),
         f"{prefix}_missed": float(missed.sum()),
         f"{prefix}_frames": float(len(missed)),
         f"{prefix}_runtime_ms": float(np.mean(result.runtime_ms)),
     }
-    m[f"{prefix}_2d_px_256"] = m[f"{prefix}_2d_px"] * px_scale
+    m[f"{prefix}_2d_px_256"] = None if m[f"{prefix}_2d_px"] is None else m[f"{prefix}_2d_px"] * px_scale
     curves: dict[str, tuple[np.ndarray, np.ndarray]] = {}
     t2 = np.linspace(0.0, pck_max_px, 101)
     e2 = _curve_errors(e["e2"] * px_scale, missed)
@@ -106,6 +108,9 @@ def score(
         y = fn(e2, t2, mask2)
         curves[f"{prefix}_{name}"] = (t2, 100.0 * y)
         m[f"{prefix}_{name}_auc"] = auc(t2, y)
+    m[f"{prefix}_3d_mm"] = None  # a 2-D-only method (or one without any estimate) has no 3-D error
+    for name in ("pck3d", "pcf3d"):
+        m[f"{prefix}_{name}_auc"] = None
     if bool(e["has3d"]):
         m[f"{prefix}_3d_mm"] = _mean(e["e3"], e["mask3"], missed)
         t3 = np.linspace(0.0, pck_max_mm, 101)
