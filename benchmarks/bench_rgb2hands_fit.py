@@ -64,7 +64,8 @@ def aligned_error_mm(results, seqs) -> float:
 
 
 def scipy_time_to_energy(fn64, x0: np.ndarray, target: float) -> tuple[float, float, float, int]:
-    """Seconds until scipy's LM first evaluates an energy <= ``target``; its final energy, total seconds, nfev."""
+    """Seconds until scipy's LM first evaluates an energy <= ``target`` (1e-6 relative slack); its final energy,
+    total seconds, nfev."""
     from scipy.optimize import least_squares
 
     reached = [None]
@@ -73,7 +74,7 @@ def scipy_time_to_energy(fn64, x0: np.ndarray, target: float) -> tuple[float, fl
     def fun(x):
         with torch.no_grad():
             r = fn64(torch.from_numpy(x)[None])[0].numpy()
-        if reached[0] is None and float(r @ r) <= target:
+        if reached[0] is None and float(r @ r) <= target * (1.0 + 1e-6):
             reached[0] = time.perf_counter() - t0
         return r
 

@@ -246,15 +246,22 @@ class StackedPoser:
         for h in range(2):
             a12 = rel[:, h, :, :3, :].reshape(b, 16, 12).transpose(1, 2)  # (B, 12, 16)
             t = (a12 @ self._wT[h]).transpose(1, 2).reshape(b, -1, 3, 4)  # (B, n, 3, 4)
-            out_v.append((t[..., :3] * verts[h][:, :, None, :]).sum(-1) + t[..., 3] + tr[:, h, None])
+            out_v.append(_rotate(t, verts[h]) + tr[:, h, None])
             c_rest = (rkp[h].transpose(1, 2) @ self._sphT[h]).transpose(1, 2)  # (B, S, 3)
             a = rel[:, h, self.sph_j[h]]  # (B, S, 4, 4)
-            centres.append((a[..., :3, :3] * c_rest[:, :, None, :]).sum(-1) + a[..., :3, 3] + tr[:, h, None])
+            centres.append(_rotate(a, c_rest) + tr[:, h, None])
         v_all = torch.stack(out_v, 1)
         kp = torch.cat([joints + tr[:, :, None], v_all[:, :, self.n_fit :]], 2)[:, :, self.kp_index]
         rkp_t = torch.stack(rkp, 1)
         palm = (rkp_t[:, :, 9] - rkp_t[:, :, 0]).norm(dim=-1)
         return Posed(v_all[:, :, : self.n_fit], kp, torch.stack(centres, 1), palm)
+
+
+def _rotate(t: Tensor, p: Tensor) -> Tensor:
+    """``t (..., 3, >=3)`` affine (rotation columns 0-2, optional translation column 3), ``p (..., 3)`` ->
+    ``t[:, :3] p (+ t[:, 3])``, written as three column products (a ``sum`` over a length-3 axis is slow)."""
+    out = t[..., :3, 0] * p[..., 0:1] + t[..., :3, 1] * p[..., 1:2] + t[..., :3, 2] * p[..., 2:3]
+    return out + t[..., :3, 3] if t.shape[-1] > 3 else out
 
 
 def project_k(points: Tensor, K: Tensor) -> Tensor:

@@ -23,6 +23,11 @@ mean-shape flat hand (a flat hand in the image plane gives the exact depth, a be
 the other hand's depth, else 0.5 m); the global rotation is the best of the 24 rotations of the cube group (each
 hand's own dense + keypoint cost after ``init_iterations`` LM iterations of those terms from every candidate, all
 candidates in one batch). No temporal term on the first frame.
+
+Speed (``benchmarks/bench_rgb2hands_fit.py``, 64 px, measured on the shared 2-core machine at load ~4, niced):
+~0.7 s per frame batched over 4 sequences (float32, forward or central Jacobian), ~1.4 s sequential; the LM segment
+is ~4x faster than ``scipy.optimize.least_squares`` reaching the same energy. The targets (20 ms, 10x) are not met;
+the Jacobian (vmap over 122 tangents of both hands' 200 fit vertices) dominates.
 """
 
 from __future__ import annotations
@@ -89,6 +94,7 @@ class FitterConfig:
         boundary_updates: segments of the iterations, each with a fresh boundary/overlap selection.
         overlap_pairs: sphere pairs in Omega_overlap's residual.
         key_subpixel: sub-pixel heatmap maxima (energies module docstring).
+        psi_subpixel: sub-pixel refinement of the dense matches (energies module docstring).
         init_iterations: LM iterations per rotation candidate on the first frame.
         lm_mode: ``"levenberg"`` (Eq. 5.13: ``J^T J + mu I``, ``mu`` = :attr:`TermWeights.mu` at the start, then
             adapted) or ``"marquardt"``.
@@ -114,6 +120,7 @@ class FitterConfig:
     boundary_updates: int = 2
     overlap_pairs: int = 32
     key_subpixel: bool = True
+    psi_subpixel: bool = True
     init_iterations: int = 5
     lm_mode: str = "levenberg"
     jacobian: str = "forward"
@@ -481,7 +488,11 @@ def track_batch(
     obs_all = []
     for no in net_outs:
         arrs = _arrays(no)
-        obs_all.append(prepare_observations(*arrs, tr.features, tr.alpha, cfg.weights, cfg.key_subpixel, dtype=dt))
+        obs_all.append(
+            prepare_observations(
+                *arrs, tr.features, tr.alpha, cfg.weights, cfg.key_subpixel, dtype=dt, psi_subpixel=cfg.psi_subpixel
+            )
+        )
     lengths = [len(o) for o in obs_all]
     prep_ms = 1e3 * (time.perf_counter() - t0) / max(sum(lengths), 1)
     t_max = max(lengths)
