@@ -15,6 +15,7 @@ from hands.papers.rgb2hands import energies as E
 from hands.papers.rgb2hands import fitter as F
 
 PX = 64
+F_NAMES = ("seg_prob", "dense", "heat", "intra", "inter")
 
 
 @pytest.fixture(scope="module")
@@ -120,3 +121,27 @@ def test_bad_input_is_one_clear_error(model):
     bad = dict(arr, heat=arr["heat"][:, :6])
     with pytest.raises(ValueError, match="heat"):
         F.track_sequence(bad, cam.K, cfg, model, init=truth)
+
+
+def test_jacobian_pattern_covers_the_jacobian_and_colouring_is_exact():
+    from hands.fitting.lm import _jacobian_forward, color_columns
+
+    model = TwoHandModel(dtype=torch.float64)
+    cam, mo, arr, _ = _sequence(model, 0, 2, regime="rgb2hands")  # hands close: overlap pairs selected
+    cfg = F.FitterConfig(dtype="float64")
+    tr = F.Tracker(model, cfg)
+    obs = E.prepare_observations(*[arr[k] for k in F_NAMES], tr.features, tr.alpha, dtype=torch.float64)
+    g = torch.Generator().manual_seed(0)
+    x = np.concatenate([np.broadcast_to(mo.betas, (2, 2, 10)), mo.pose[:2], mo.global_orient[:2], mo.transl[:2]], -1)
+    x = torch.as_tensor(x.reshape(2, -1)) + 0.05 * torch.randn(2, 2 * E.N_HAND, generator=g, dtype=torch.float64)
+    boundary, overlap = tr._selections(x, obs, cam.K, cfg)
+    assert bool(overlap[1].any())
+    fn = tr.residual_fn(obs, torch.as_tensor(cam.K), cfg, x.flip(0), boundary, overlap)
+    pattern = tr.sparsity(cfg, x.flip(0), boundary, overlap)
+    cols = torch.arange(2 * E.N_HAND)
+    jac = _jacobian_forward(fn, x, cols, None)
+    assert pattern.shape == jac.shape[1:]
+    assert float((jac.abs() * ~pattern).max()) == 0.0
+    colors = torch.tensor(color_columns(pattern))
+    assert int(colors.max()) + 1 < 2 * E.N_HAND
+    torch.testing.assert_close(_jacobian_forward(fn, x, cols, None, pattern, colors), jac, rtol=0, atol=0)

@@ -98,7 +98,9 @@ class FitterConfig:
         init_iterations: LM iterations per rotation candidate on the first frame.
         lm_mode: ``"levenberg"`` (Eq. 5.13: ``J^T J + mu I``, ``mu`` = :attr:`TermWeights.mu` at the start, then
             adapted) or ``"marquardt"``.
-        jacobian: :func:`hands.fitting.solve`'s ``jacobian`` (``"forward"``: torch.func forward mode).
+        jacobian: :func:`hands.fitting.solve`'s ``jacobian`` (``"forward"``: torch.func forward mode), or
+            ``"forward-sparse"``: forward mode with one tangent per colour of the structural pattern
+            (:meth:`Tracker.sparsity`; exact, fewer tangents).
         dtype: ``"float32"`` or ``"float64"``.
     """
 
@@ -123,7 +125,7 @@ class FitterConfig:
     psi_subpixel: bool = True
     init_iterations: int = 5
     lm_mode: str = "levenberg"
-    jacobian: str = "forward"
+    jacobian: str = "forward-sparse"
     dtype: str = "float32"
 
     def __post_init__(self) -> None:
@@ -283,6 +285,97 @@ class Tracker:
 
         return fn
 
+    def _dependencies(self) -> tuple[Tensor, Tensor, Tensor]:
+        """Structural dependencies on one hand's 61 parameters: of each fit vertex ``(Vf, 61)``, each keypoint
+        ``(21, 61)`` and each collision sphere ``(S, 61)`` (shape, global rotation and translation always; an
+        articulation joint when it is one of the point's skinning joints, an ancestor of one, or, for the pose
+        correctives, a joint whose ``posedirs`` rows for the point are nonzero)."""
+        if getattr(self, "_deps", None) is not None:
+            return self._deps
+        m = self.model.right
+        parents = m._parents_tuple
+
+        def chain(joints) -> set[int]:
+            out: set[int] = set()
+            for j in joints:
+                while j >= 0:
+                    out.add(j)
+                    j = parents[j]
+            return out
+
+        pdn = (m.posedirs != 0).any(1).reshape(m.n_vertices, 15, 9).any(-1)  # (V, 15)
+        skin = [set(torch.nonzero(m.lbs_weights[v] != 0).flatten().tolist()) for v in range(m.n_vertices)]
+
+        def row(joints: set[int]) -> Tensor:
+            r = torch.zeros(N_HAND, dtype=torch.bool)
+            r[:10] = True
+            r[55:61] = True
+            for j in joints:
+                if j > 0:
+                    r[10 + 3 * (j - 1) : 13 + 3 * (j - 1)] = True
+            return r
+
+        def vert(v: int) -> Tensor:
+            pj = {j + 1 for j in torch.nonzero(pdn[v]).flatten().tolist()}
+            return row(chain(skin[v]) | chain(pj))
+
+        verts = torch.stack([vert(int(v)) for v in self.vidx])
+        tips = m.fingertip_ids.tolist()
+        kps = []
+        for src in m._kp_index.tolist():
+            kps.append(row(chain([parents[src]]) if src > 0 else set()) if src < 16 else vert(tips[src - 16]))
+        sph = torch.stack([row(chain([int(j)])) for j in self.model.spheres[1].joints])
+        self._deps = (verts, torch.stack(kps), sph)
+        return self._deps
+
+    def sparsity(
+        self,
+        cfg: FitterConfig,
+        prev: Tensor | None = None,
+        boundary: tuple[Tensor, Tensor, Tensor] | None = None,
+        overlap: tuple[Tensor, Tensor, Tensor] | None = None,
+        symmetric: bool = True,
+    ) -> Tensor:
+        """``(R, 122)`` bool Jacobian pattern of :meth:`residual_fn` with the same arguments (the union over the
+        batch; rows in the order of the residual), for the coloured forward-mode Jacobian of ``hands.fitting``."""
+        verts, kps, sph = self._dependencies()
+        p = 2 * N_HAND
+
+        def on(h: int, dep: Tensor) -> Tensor:  # (..., 61) of hand h -> (..., 122)
+            out = torch.zeros(*dep.shape[:-1], p, dtype=torch.bool)
+            out[..., h * N_HAND : (h + 1) * N_HAND] = dep
+            return out
+
+        root = [on(h, kps[0]) for h in range(2)]
+        rows = []
+        if cfg.use_dense:
+            rows.append(torch.cat([on(h, verts).repeat_interleave(2, 0) for h in range(2)]))
+        if cfg.use_sil and boundary is not None:
+            bi = boundary[0]  # (B, 2, Nb)
+            for h in range(2):
+                rows.append(on(h, verts[bi[:, h]].any(0)))
+        if cfg.use_key:
+            rows.append(torch.cat([on(h, kps[list(FIT_KP)]).repeat_interleave(2, 0) for h in range(2)]))
+        if cfg.use_intra:
+            rows.append(torch.cat([on(h, verts) | root[h] for h in range(2)]))
+        if cfg.use_inter:
+            rows.append((root[0] | root[1])[None])
+        eye = torch.eye(p, dtype=torch.bool)
+        prev_t = prev if cfg.use_temporal else None
+        if cfg.use_prior:
+            rows.append(torch.cat([eye[0:10], eye[61:71], eye[10:55], eye[71:116]]))
+            if symmetric:
+                rows.append(eye[0:10] | eye[61:71])
+        if prev_t is not None:
+            rows.append(eye)
+        if cfg.use_overlap and overlap is not None:
+            pairs, mask, _ = overlap
+            both = torch.cat([on(0, sph), on(1, sph)])  # (2S, 122) stacked spheres
+            rows.append(both[pairs[..., 0]].any(0) | both[pairs[..., 1]].any(0))
+        if cfg.use_scale:
+            rows.append(torch.stack([on(h, torch.arange(N_HAND) < 10) for h in range(2)]))
+        return torch.cat(rows)
+
     def _selections(self, x: Tensor, obs: Observations, K: np.ndarray, cfg: FitterConfig):
         """Boundary vertices (renders of the current estimates) and overlap pairs at ``x (B, 122)``."""
         boundary = overlap = None
@@ -329,11 +422,13 @@ class Tracker:
         for n_it in its:
             boundary, overlap = self._selections(x, obs, K, cfg)
             fn = self.residual_fn(obs, k_t, cfg, prev, boundary, overlap)
+            pattern = self.sparsity(cfg, prev, boundary, overlap) if cfg.jacobian == "forward-sparse" else None
             res = solve(
                 fn,
                 x,
+                jac_sparsity=pattern,
                 iterations=n_it,
-                jacobian=cfg.jacobian,
+                jacobian="forward" if cfg.jacobian == "forward-sparse" else cfg.jacobian,
                 mode=cfg.lm_mode,
                 damping=cfg.weights.mu,
                 ftol=0.0,
@@ -407,7 +502,8 @@ class Tracker:
             fn,
             xflat,
             iterations=self.config.init_iterations,
-            jacobian=self.config.jacobian,
+            jacobian="forward" if self.config.jacobian == "forward-sparse" else self.config.jacobian,
+            jac_sparsity=self.sparsity(init_cfg, symmetric=False) if self.config.jacobian == "forward-sparse" else None,
             mode=self.config.lm_mode,
             damping=self.config.weights.mu,
             ftol=0.0,
