@@ -90,7 +90,7 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=6)
     ap.add_argument("--threads", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--dtype", nargs="+", default=["float32", "float64"])
-    ap.add_argument("--jacobian", nargs="+", default=["forward", "central"])
+    ap.add_argument("--jacobian", nargs="+", default=["forward-sparse", "forward", "central"])
     ap.add_argument("--scipy-frames", type=int, default=2)
     args = ap.parse_args()
 
@@ -156,7 +156,9 @@ def main() -> None:
         boundary, overlap = tr64._selections(prev, obs, cam.K, cfg64)
         fn = tr64.residual_fn(obs, torch.as_tensor(cam.K), cfg64, prev, boundary, overlap)
 
-        def ours(fn=fn, prev=prev):
+        pattern = tr64.sparsity(cfg64, prev, boundary, overlap)
+
+        def ours(fn=fn, prev=prev, pattern=pattern):
             return solve(fn, prev, iterations=10, jacobian="forward", mode="levenberg", damping=1.0, ftol=0.0, xtol=0.0)
 
         ours()
