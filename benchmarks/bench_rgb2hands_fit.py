@@ -159,7 +159,17 @@ def main() -> None:
         pattern = tr64.sparsity(cfg64, prev, boundary, overlap)
 
         def ours(fn=fn, prev=prev, pattern=pattern):
-            return solve(fn, prev, iterations=10, jacobian="forward", mode="levenberg", damping=1.0, ftol=0.0, xtol=0.0)
+            return solve(
+                fn,
+                prev,
+                iterations=10,
+                jacobian="forward",
+                jac_sparsity=pattern,
+                mode="levenberg",
+                damping=1.0,
+                ftol=0.0,
+                xtol=0.0,
+            )
 
         ours()
         t0 = time.perf_counter()
