@@ -24,10 +24,12 @@ the other hand's depth, else 0.5 m); the global rotation is the best of the 24 r
 hand's own dense + keypoint cost after ``init_iterations`` LM iterations of those terms from every candidate, all
 candidates in one batch). No temporal term on the first frame.
 
-Speed (``benchmarks/bench_rgb2hands_fit.py``, 64 px, measured on the shared 2-core machine at load ~4, niced):
-~0.7 s per frame batched over 4 sequences (float32, forward or central Jacobian), ~1.4 s sequential; the LM segment
-is ~4x faster than ``scipy.optimize.least_squares`` reaching the same energy. The targets (20 ms, 10x) are not met;
-the Jacobian (vmap over 122 tangents of both hands' 200 fit vertices) dominates.
+Speed (``benchmarks/bench_rgb2hands_fit.py``, 64 px, 4 sequences x 4 frames, float32, on the shared 2-core machine
+at load 4-5, niced, so rows of one run are not comparable to each other): 150-250 ms per frame at best (central or
+forward Jacobian, batched over the sequences, 1-2 threads), 0.25-1.6 s sequential; one LM segment is 2-4x faster
+than ``scipy.optimize.least_squares`` reaching the same energy. The targets (20 ms, 10x) are NOT met: the Jacobian
+of both hands' 200 fit vertices dominates. The coloured forward Jacobian (``"forward-sparse"``, 67 tangents instead
+of 122, exact) measured 1.5x faster than ``"forward"`` in isolation.
 """
 
 from __future__ import annotations
