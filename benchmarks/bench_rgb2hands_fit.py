@@ -9,7 +9,7 @@ frame (``init``), so the timing is the tracking loop (the first-frame rotation s
 
 Timed per variant (threads x dtype x Jacobian), wall clock of the whole call (observation preprocessing, boundary
 renders, LM, recovery) divided by the frames: ``sequential`` = ``track_sequence`` per sequence (B = 1), ``batched``
-= ``track_batch`` over all sequences (B = S). The aligned 3-D error (Procrustes without rotation) is printed so a
+= ``track_sequences`` over all sequences (B = S). The aligned 3-D error (Procrustes without rotation) is printed so a
 fast but wrong variant shows.
 
 Baseline: on ``--scipy-frames`` frames (frame 1 of sequences 0.., started from our fit of frame 0), ONE segment of
@@ -111,13 +111,13 @@ def main() -> None:
             for jac in args.jacobian:
                 cfg = F.FitterConfig(dtype=dt, jacobian=jac)
                 tracker = F.Tracker(model, cfg)
-                F.track_batch([seqs[0][0]], cam.K, cfg, model, inits=[seqs[0][1]], tracker=tracker)  # warm-up
+                F.track_sequences([seqs[0][0]], cam.K, cfg, model, inits=[seqs[0][1]], tracker=tracker)  # warm-up
                 t0 = time.perf_counter()
-                res = [F.track_batch([a], cam.K, cfg, model, inits=[i], tracker=tracker)[0] for a, i, _ in seqs]
+                res = [F.track_sequences([a], cam.K, cfg, model, inits=[i], tracker=tracker)[0] for a, i, _ in seqs]
                 seq_ms = 1e3 * (time.perf_counter() - t0) / n_total
                 err_seq = aligned_error_mm(res, seqs)
                 t0 = time.perf_counter()
-                res = F.track_batch(
+                res = F.track_sequences(
                     [a for a, _, _ in seqs], cam.K, cfg, model, inits=[i for _, i, _ in seqs], tracker=tracker
                 )
                 bat_ms = 1e3 * (time.perf_counter() - t0) / n_total
@@ -132,7 +132,7 @@ def main() -> None:
     cfg = F.FitterConfig()
     tracker = F.Tracker(model, cfg)
     t0 = time.perf_counter()
-    F.track_batch([seqs[0][0]], cam.K, dataclasses.replace(cfg, iterations=0), model, tracker=tracker)
+    F.track_sequences([seqs[0][0]], cam.K, dataclasses.replace(cfg, iterations=0), model, tracker=tracker)
     print(
         f"\nfirst-frame initialisation (24 rotation candidates, {cfg.init_iterations} iterations): "
         f"{1e3 * (time.perf_counter() - t0):.0f} ms per sequence"
@@ -148,7 +148,7 @@ def main() -> None:
     )
     for s in range(min(args.scipy_frames, len(seqs))):
         arr, init, _ = seqs[s]
-        first = F.track_batch([{k: v[:1] for k, v in arr.items()}], cam.K, cfg64, model, inits=[init], tracker=tr64)
+        first = F.track_sequences([{k: v[:1] for k, v in arr.items()}], cam.K, cfg64, model, inits=[init], tracker=tr64)
         prev = torch.as_tensor(
             np.concatenate([first[0].betas, first[0].pose, first[0].global_orient, first[0].transl], -1).reshape(1, -1)
         )

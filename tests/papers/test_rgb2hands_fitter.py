@@ -55,15 +55,15 @@ def test_full_fit_tracks_a_sequence_from_its_own_initialisation(tracked):
     assert (err2 < 0.5).all(), err2
 
 
-def test_track_batch_solves_sequences_independently(model):
+def test_track_sequences_solves_sequences_independently(model):
     cfg = F.FitterConfig(iterations=4)
     cam, _, a0, t0 = _sequence(model, 0, 3)
     _, _, a1, t1 = _sequence(model, 1, 2)
     tracker = F.Tracker(model, cfg)
-    both = F.track_batch([a0, a1], cam.K, cfg, model, inits=[t0, t1], tracker=tracker)
+    both = F.track_sequences([a0, a1], cam.K, cfg, model, inits=[t0, t1], tracker=tracker)
     assert [len(r.energy) for r in both] == [3, 2]
     for arr, init, res in ((a0, t0, both[0]), (a1, t1, both[1])):
-        alone = F.track_batch([arr], cam.K, cfg, model, inits=[init], tracker=tracker)[0]
+        alone = F.track_sequences([arr], cam.K, cfg, model, inits=[init], tracker=tracker)[0]
         np.testing.assert_allclose(res.keypoints3d, alone.keypoints3d, atol=2e-4)
     assert not np.allclose(both[0].keypoints3d[:2], both[1].keypoints3d)
 
@@ -145,3 +145,41 @@ def test_jacobian_pattern_covers_the_jacobian_and_colouring_is_exact():
     colors = torch.tensor(color_columns(pattern))
     assert int(colors.max()) + 1 < 2 * E.N_HAND
     torch.testing.assert_close(_jacobian_forward(fn, x, cols, None, pattern, colors), jac, rtol=0, atol=0)
+
+
+def test_track_batch_over_a_frame_set_and_config_from_a_spec(model):
+    from dataclasses import fields
+
+    from hands.papers.rgb2hands.frames import TwoHandFrames
+
+    cam, mo, a0, _ = _sequence(model, 0, 2)
+    _, _, a1, _ = _sequence(model, 1, 2)
+    n, h = 4, PX
+    arrays = {f.name: np.zeros((n,)) for f in fields(TwoHandFrames)}
+    arrays.update(
+        rgb=np.zeros((n, h, h, 3), np.uint8),
+        K=np.broadcast_to(cam.K, (n, 3, 3)).copy(),
+        sequence=np.array([7, 3, 7, 3]),  # interleaved, out of order: frame 1 of sequence 7 comes before frame 0
+        frame=np.array([1, 0, 0, 1]),
+    )
+    frames = TwoHandFrames(**arrays)
+    idx = {(7, 0): (a0, 0), (7, 1): (a0, 1), (3, 0): (a1, 0), (3, 1): (a1, 1)}
+    net = {
+        k: np.stack(
+            [
+                idx[int(s), int(f)][0][k][idx[int(s), int(f)][1]]
+                for s, f in zip(frames.sequence, frames.frame, strict=True)
+            ]
+        )
+        for k in F_NAMES
+    }
+    cfg = F.FitterConfig.from_dict(
+        {"sil": False, "overlap": False, "temporal": True, "iterations": 3, "recovery": True}
+    )
+    assert not cfg.use_sil and cfg.iterations == 3
+    with pytest.raises(ValueError, match="unknown fit option"):
+        F.FitterConfig.from_dict({"silhouette": True})
+    res = F.track_batch(net, frames, cfg, model)
+    assert res.keypoints3d.shape == (n, 2, 21, 3) and not res.missed.any()
+    alone = F.track_sequence({k: v[:2] for k, v in a0.items()}, cam.K, cfg, model)
+    np.testing.assert_allclose(res.keypoints3d[[2, 0]], alone.keypoints3d, atol=2e-4)

@@ -7,10 +7,11 @@ then the error recovery of A.6 (a hand whose articulation norm exceeds ``t_r`` i
 closest pose inside the threshold; measured from the model's mean pose, see the energies module docstring).
 
 Time order and batching: frame ``t`` of a sequence starts from frame ``t - 1``'s result and its temporal term
-(``lambda_tau``) refers to it, so the frames of one sequence are solved one after another; :func:`track_batch`
+(``lambda_tau``) refers to it, so the frames of one sequence are solved one after another; :func:`track_sequences`
 solves frame ``t`` of *several sequences* as one LM batch (``B`` = number of sequences), which is what makes the
-evaluation fast. ``runtime_ms`` of a frame is the wall time of its time step (preprocessing share, boundary
-selection renders, LM) divided by the number of sequences in that step.
+evaluation fast (:func:`track_batch` does it for a whole ``TwoHandFrames`` set, :func:`track_sequence` and
+:func:`track_frames_online` for one sequence). ``runtime_ms`` of a frame is the wall time of its time step
+(preprocessing share, boundary selection renders, LM) divided by the number of sequences in that step.
 
 Within a frame the iterations are split into ``boundary_updates`` segments; at the start of each the silhouette's
 boundary vertices are chosen from a render of the current estimate, the collision radii are recomputed from the
@@ -35,6 +36,7 @@ of 122, exact) measured 1.5x faster than ``"forward"`` in isolation.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import time
 from dataclasses import dataclass, field, replace
 
@@ -72,7 +74,9 @@ __all__ = [
     "Tracker",
     "observation_arrays_from_truth",
     "track_batch",
+    "track_frames_online",
     "track_sequence",
+    "track_sequences",
 ]
 
 
@@ -137,6 +141,22 @@ class FitterConfig:
             raise ValueError("FitterConfig: iterations, init_iterations >= 0 and boundary_updates >= 1 required")
         if self.alpha is not None and not self.alpha > 0:
             raise ValueError(f"FitterConfig: alpha must be a positive palm length in metres, got {self.alpha!r}")
+
+    @classmethod
+    def from_dict(cls, d: dict) -> FitterConfig:
+        """From a spec's ``fit`` block: ``dense, sil, key, intra, inter, overlap, scale, temporal, prior`` switch
+        the ``use_*`` terms; every other key is a field name (``weights`` may be a dict of :class:`TermWeights`
+        fields). An unknown key is a ValueError."""
+        names = {f.name for f in dataclasses.fields(cls)}
+        kw = {}
+        for key, val in dict(d).items():
+            name = key if key in names else f"use_{key}"
+            if name not in names:
+                raise ValueError(f"FitterConfig: unknown fit option {key!r}")
+            if name == "weights" and isinstance(val, dict):
+                val = TermWeights(**val)
+            kw[name] = val
+        return cls(**kw)
 
     @property
     def torch_dtype(self) -> torch.dtype:
@@ -554,8 +574,14 @@ def _check_k(K) -> np.ndarray:
     return k
 
 
-def track_batch(
-    net_outs: list, K, config: FitterConfig, model, inits: list | None = None, tracker: Tracker | None = None
+def track_sequences(
+    net_outs: list,
+    K,
+    config: FitterConfig,
+    model,
+    inits: list | None = None,
+    tracker: Tracker | None = None,
+    progress=None,
 ) -> list[FitResult]:
     """Track several sequences at once: frame ``t`` of every sequence that has one is one LM batch.
 
@@ -569,13 +595,14 @@ def track_batch(
         inits: per sequence ``None`` or a ``(122,)`` start vector for its first frame (layout of
             :func:`~hands.papers.rgb2hands.energies.split_params`).
         tracker: a :class:`Tracker` to reuse (built from ``model`` and ``config`` otherwise).
+        progress: called as ``progress(t + 1, T)`` after each time step.
 
     Returns:
         One :class:`FitResult` per sequence.
     """
     k = _check_k(K)
     if inits is not None and len(inits) != len(net_outs):
-        raise ValueError(f"track_batch: {len(inits)} inits for {len(net_outs)} sequences")
+        raise ValueError(f"track_sequences: {len(inits)} inits for {len(net_outs)} sequences")
     tr = tracker or Tracker(model, config)
     cfg = config
     dt = tr.dtype
@@ -619,6 +646,8 @@ def track_batch(
             xs[s][t] = x[j]
             energy[s][t] = float(e[j])
             runtime[s][t] += ms
+        if progress is not None:
+            progress(t + 1, t_max)
     results = []
     k_t = torch.as_tensor(k, dtype=dt)
     for s in range(n_seq):
@@ -657,8 +686,60 @@ def _stack(parts: list[Observations]) -> Observations:
 
 
 def track_sequence(net_out, K, config: FitterConfig, model, init=None) -> FitResult:
-    """Track the frames of ONE sequence in time order (:func:`track_batch` with one sequence)."""
-    return track_batch([net_out], K, config, model, None if init is None else [init])[0]
+    """Track the frames of ONE sequence in time order (:func:`track_sequences` with one sequence)."""
+    return track_sequences([net_out], K, config, model, None if init is None else [init])[0]
+
+
+def track_frames_online(net_out, K, config: FitterConfig, model, progress=None) -> FitResult:
+    """One sequence in time order with a progress callback ``progress(done, total)`` (``hands track``)."""
+    return track_sequences([net_out], K, config, model, progress=progress)[0]
+
+
+def _take(net_out, index: np.ndarray) -> dict[str, np.ndarray]:
+    return dict(zip(("seg_prob", "dense", "heat", "intra", "inter"), (a[index] for a in _arrays(net_out)), strict=True))
+
+
+def track_batch(net_out, frames, config: FitterConfig, model, tracker: Tracker | None = None) -> FitResult:
+    """Track every sequence of a frame set, all sequences batched (:func:`track_sequences`).
+
+    Args:
+        net_out: network outputs of all ``N`` frames (``NetOutput`` or a dict of its five arrays).
+        frames: the :class:`~hands.papers.rgb2hands.frames.TwoHandFrames` they belong to (``sequence``,
+            ``frame`` order and ``K`` are read; every sequence is tracked from its own first frame).
+        config: :class:`FitterConfig`.
+        model: :class:`~hands.models.two_hands.TwoHandModel`.
+        tracker: a :class:`Tracker` to reuse.
+
+    Returns:
+        One :class:`FitResult` of the ``N`` frames in the order of ``frames``.
+    """
+    seqs = frames.sequences()
+    n = len(frames)
+    if _arrays(net_out)[0].shape[0] != n:
+        raise ValueError(f"track_batch: net_out has {_arrays(net_out)[0].shape[0]} frames, frames has {n}")
+    ks = [_check_k(frames.K[idx]) for idx in seqs]
+    if not all(np.allclose(k, ks[0]) for k in ks):
+        raise ValueError("track_batch: sequences with different cameras (K) cannot share one batch")
+    order = [idx[np.argsort(frames.frame[idx], kind="stable")] for idx in seqs]
+    parts = track_sequences([_take(net_out, idx) for idx in order], ks[0], config, model, tracker=tracker)
+    out = {}
+    for f in (
+        "keypoints3d",
+        "keypoints2d",
+        "betas",
+        "pose",
+        "global_orient",
+        "transl",
+        "runtime_ms",
+        "missed",
+        "energy",
+    ):
+        first = getattr(parts[0], f)
+        arr = np.zeros((n, *first.shape[1:]), dtype=first.dtype)
+        for idx, res in zip(order, parts, strict=True):
+            arr[idx] = getattr(res, f)
+        out[f] = arr
+    return FitResult(**out)
 
 
 def observation_arrays_from_truth(
