@@ -7,10 +7,11 @@ then the error recovery of A.6 (a hand whose articulation norm exceeds ``t_r`` i
 closest pose inside the threshold; measured from the model's mean pose, see the energies module docstring).
 
 Time order and batching: frame ``t`` of a sequence starts from frame ``t - 1``'s result and its temporal term
-(``lambda_tau``) refers to it, so the frames of one sequence are solved one after another; :func:`track_batch`
+(``lambda_tau``) refers to it, so the frames of one sequence are solved one after another; :func:`track_sequences`
 solves frame ``t`` of *several sequences* as one LM batch (``B`` = number of sequences), which is what makes the
-evaluation fast. ``runtime_ms`` of a frame is the wall time of its time step (preprocessing share, boundary
-selection renders, LM) divided by the number of sequences in that step.
+evaluation fast (:func:`track_batch` does it for a whole ``TwoHandFrames`` set, :func:`track_sequence` and
+:func:`track_frames_online` for one sequence). ``runtime_ms`` of a frame is the wall time of its time step
+(preprocessing share, boundary selection renders, LM) divided by the number of sequences in that step.
 
 Within a frame the iterations are split into ``boundary_updates`` segments; at the start of each the silhouette's
 boundary vertices are chosen from a render of the current estimate, the collision radii are recomputed from the
@@ -23,11 +24,19 @@ mean-shape flat hand (a flat hand in the image plane gives the exact depth, a be
 the other hand's depth, else 0.5 m); the global rotation is the best of the 24 rotations of the cube group (each
 hand's own dense + keypoint cost after ``init_iterations`` LM iterations of those terms from every candidate, all
 candidates in one batch). No temporal term on the first frame.
+
+Speed (``benchmarks/bench_rgb2hands_fit.py``, 64 px, 4 sequences x 4 frames, float32, on the shared 2-core machine
+at load 4-5, niced, so rows of one run are not comparable to each other): 150-250 ms per frame at best (central or
+forward Jacobian, batched over the sequences, 1-2 threads), 0.25-1.6 s sequential; one LM segment is 2-4x faster
+than ``scipy.optimize.least_squares`` reaching the same energy. The targets (20 ms, 10x) are NOT met: the Jacobian
+of both hands' 200 fit vertices dominates. The coloured forward Jacobian (``"forward-sparse"``, 67 tangents instead
+of 122, exact) measured 1.5x faster than ``"forward"`` in isolation.
 """
 
 from __future__ import annotations
 
 import copy
+import dataclasses
 import time
 from dataclasses import dataclass, field, replace
 
@@ -65,7 +74,9 @@ __all__ = [
     "Tracker",
     "observation_arrays_from_truth",
     "track_batch",
+    "track_frames_online",
     "track_sequence",
+    "track_sequences",
 ]
 
 
@@ -89,10 +100,13 @@ class FitterConfig:
         boundary_updates: segments of the iterations, each with a fresh boundary/overlap selection.
         overlap_pairs: sphere pairs in Omega_overlap's residual.
         key_subpixel: sub-pixel heatmap maxima (energies module docstring).
+        psi_subpixel: sub-pixel refinement of the dense matches (energies module docstring).
         init_iterations: LM iterations per rotation candidate on the first frame.
         lm_mode: ``"levenberg"`` (Eq. 5.13: ``J^T J + mu I``, ``mu`` = :attr:`TermWeights.mu` at the start, then
             adapted) or ``"marquardt"``.
-        jacobian: :func:`hands.fitting.solve`'s ``jacobian`` (``"forward"``: torch.func forward mode).
+        jacobian: :func:`hands.fitting.solve`'s ``jacobian`` (``"forward"``: torch.func forward mode), or
+            ``"forward-sparse"``: forward mode with one tangent per colour of the structural pattern
+            (:meth:`Tracker.sparsity`; exact, fewer tangents).
         dtype: ``"float32"`` or ``"float64"``.
     """
 
@@ -114,9 +128,10 @@ class FitterConfig:
     boundary_updates: int = 2
     overlap_pairs: int = 32
     key_subpixel: bool = True
+    psi_subpixel: bool = True
     init_iterations: int = 5
     lm_mode: str = "levenberg"
-    jacobian: str = "forward"
+    jacobian: str = "forward-sparse"
     dtype: str = "float32"
 
     def __post_init__(self) -> None:
@@ -126,6 +141,22 @@ class FitterConfig:
             raise ValueError("FitterConfig: iterations, init_iterations >= 0 and boundary_updates >= 1 required")
         if self.alpha is not None and not self.alpha > 0:
             raise ValueError(f"FitterConfig: alpha must be a positive palm length in metres, got {self.alpha!r}")
+
+    @classmethod
+    def from_dict(cls, d: dict) -> FitterConfig:
+        """From a spec's ``fit`` block: ``dense, sil, key, intra, inter, overlap, scale, temporal, prior`` switch
+        the ``use_*`` terms; every other key is a field name (``weights`` may be a dict of :class:`TermWeights`
+        fields). An unknown key is a ValueError."""
+        names = {f.name for f in dataclasses.fields(cls)}
+        kw = {}
+        for key, val in dict(d).items():
+            name = key if key in names else f"use_{key}"
+            if name not in names:
+                raise ValueError(f"FitterConfig: unknown fit option {key!r}")
+            if name == "weights" and isinstance(val, dict):
+                val = TermWeights(**val)
+            kw[name] = val
+        return cls(**kw)
 
     @property
     def torch_dtype(self) -> torch.dtype:
@@ -276,6 +307,97 @@ class Tracker:
 
         return fn
 
+    def _dependencies(self) -> tuple[Tensor, Tensor, Tensor]:
+        """Structural dependencies on one hand's 61 parameters: of each fit vertex ``(Vf, 61)``, each keypoint
+        ``(21, 61)`` and each collision sphere ``(S, 61)`` (shape, global rotation and translation always; an
+        articulation joint when it is one of the point's skinning joints, an ancestor of one, or, for the pose
+        correctives, a joint whose ``posedirs`` rows for the point are nonzero)."""
+        if getattr(self, "_deps", None) is not None:
+            return self._deps
+        m = self.model.right
+        parents = m._parents_tuple
+
+        def chain(joints) -> set[int]:
+            out: set[int] = set()
+            for j in joints:
+                while j >= 0:
+                    out.add(j)
+                    j = parents[j]
+            return out
+
+        pdn = (m.posedirs != 0).any(1).reshape(m.n_vertices, 15, 9).any(-1)  # (V, 15)
+        skin = [set(torch.nonzero(m.lbs_weights[v] != 0).flatten().tolist()) for v in range(m.n_vertices)]
+
+        def row(joints: set[int]) -> Tensor:
+            r = torch.zeros(N_HAND, dtype=torch.bool)
+            r[:10] = True
+            r[55:61] = True
+            for j in joints:
+                if j > 0:
+                    r[10 + 3 * (j - 1) : 13 + 3 * (j - 1)] = True
+            return r
+
+        def vert(v: int) -> Tensor:
+            pj = {j + 1 for j in torch.nonzero(pdn[v]).flatten().tolist()}
+            return row(chain(skin[v]) | chain(pj))
+
+        verts = torch.stack([vert(int(v)) for v in self.vidx])
+        tips = m.fingertip_ids.tolist()
+        kps = []
+        for src in m._kp_index.tolist():
+            kps.append(row(chain([parents[src]]) if src > 0 else set()) if src < 16 else vert(tips[src - 16]))
+        sph = torch.stack([row(chain([int(j)])) for j in self.model.spheres[1].joints])
+        self._deps = (verts, torch.stack(kps), sph)
+        return self._deps
+
+    def sparsity(
+        self,
+        cfg: FitterConfig,
+        prev: Tensor | None = None,
+        boundary: tuple[Tensor, Tensor, Tensor] | None = None,
+        overlap: tuple[Tensor, Tensor, Tensor] | None = None,
+        symmetric: bool = True,
+    ) -> Tensor:
+        """``(R, 122)`` bool Jacobian pattern of :meth:`residual_fn` with the same arguments (the union over the
+        batch; rows in the order of the residual), for the coloured forward-mode Jacobian of ``hands.fitting``."""
+        verts, kps, sph = self._dependencies()
+        p = 2 * N_HAND
+
+        def on(h: int, dep: Tensor) -> Tensor:  # (..., 61) of hand h -> (..., 122)
+            out = torch.zeros(*dep.shape[:-1], p, dtype=torch.bool)
+            out[..., h * N_HAND : (h + 1) * N_HAND] = dep
+            return out
+
+        root = [on(h, kps[0]) for h in range(2)]
+        rows = []
+        if cfg.use_dense:
+            rows.append(torch.cat([on(h, verts).repeat_interleave(2, 0) for h in range(2)]))
+        if cfg.use_sil and boundary is not None:
+            bi = boundary[0]  # (B, 2, Nb)
+            for h in range(2):
+                rows.append(on(h, verts[bi[:, h]].any(0)))
+        if cfg.use_key:
+            rows.append(torch.cat([on(h, kps[list(FIT_KP)]).repeat_interleave(2, 0) for h in range(2)]))
+        if cfg.use_intra:
+            rows.append(torch.cat([on(h, verts) | root[h] for h in range(2)]))
+        if cfg.use_inter:
+            rows.append((root[0] | root[1])[None])
+        eye = torch.eye(p, dtype=torch.bool)
+        prev_t = prev if cfg.use_temporal else None
+        if cfg.use_prior:
+            rows.append(torch.cat([eye[0:10], eye[61:71], eye[10:55], eye[71:116]]))
+            if symmetric:
+                rows.append(eye[0:10] | eye[61:71])
+        if prev_t is not None:
+            rows.append(eye)
+        if cfg.use_overlap and overlap is not None:
+            pairs, mask, _ = overlap
+            both = torch.cat([on(0, sph), on(1, sph)])  # (2S, 122) stacked spheres
+            rows.append(both[pairs[..., 0]].any(0) | both[pairs[..., 1]].any(0))
+        if cfg.use_scale:
+            rows.append(torch.stack([on(h, torch.arange(N_HAND) < 10) for h in range(2)]))
+        return torch.cat(rows)
+
     def _selections(self, x: Tensor, obs: Observations, K: np.ndarray, cfg: FitterConfig):
         """Boundary vertices (renders of the current estimates) and overlap pairs at ``x (B, 122)``."""
         boundary = overlap = None
@@ -322,11 +444,13 @@ class Tracker:
         for n_it in its:
             boundary, overlap = self._selections(x, obs, K, cfg)
             fn = self.residual_fn(obs, k_t, cfg, prev, boundary, overlap)
+            pattern = self.sparsity(cfg, prev, boundary, overlap) if cfg.jacobian == "forward-sparse" else None
             res = solve(
                 fn,
                 x,
+                jac_sparsity=pattern,
                 iterations=n_it,
-                jacobian=cfg.jacobian,
+                jacobian="forward" if cfg.jacobian == "forward-sparse" else cfg.jacobian,
                 mode=cfg.lm_mode,
                 damping=cfg.weights.mu,
                 ftol=0.0,
@@ -400,7 +524,8 @@ class Tracker:
             fn,
             xflat,
             iterations=self.config.init_iterations,
-            jacobian=self.config.jacobian,
+            jacobian="forward" if self.config.jacobian == "forward-sparse" else self.config.jacobian,
+            jac_sparsity=self.sparsity(init_cfg, symmetric=False) if self.config.jacobian == "forward-sparse" else None,
             mode=self.config.lm_mode,
             damping=self.config.weights.mu,
             ftol=0.0,
@@ -449,8 +574,14 @@ def _check_k(K) -> np.ndarray:
     return k
 
 
-def track_batch(
-    net_outs: list, K, config: FitterConfig, model, inits: list | None = None, tracker: Tracker | None = None
+def track_sequences(
+    net_outs: list,
+    K,
+    config: FitterConfig,
+    model,
+    inits: list | None = None,
+    tracker: Tracker | None = None,
+    progress=None,
 ) -> list[FitResult]:
     """Track several sequences at once: frame ``t`` of every sequence that has one is one LM batch.
 
@@ -464,13 +595,14 @@ def track_batch(
         inits: per sequence ``None`` or a ``(122,)`` start vector for its first frame (layout of
             :func:`~hands.papers.rgb2hands.energies.split_params`).
         tracker: a :class:`Tracker` to reuse (built from ``model`` and ``config`` otherwise).
+        progress: called as ``progress(t + 1, T)`` after each time step.
 
     Returns:
         One :class:`FitResult` per sequence.
     """
     k = _check_k(K)
     if inits is not None and len(inits) != len(net_outs):
-        raise ValueError(f"track_batch: {len(inits)} inits for {len(net_outs)} sequences")
+        raise ValueError(f"track_sequences: {len(inits)} inits for {len(net_outs)} sequences")
     tr = tracker or Tracker(model, config)
     cfg = config
     dt = tr.dtype
@@ -481,7 +613,11 @@ def track_batch(
     obs_all = []
     for no in net_outs:
         arrs = _arrays(no)
-        obs_all.append(prepare_observations(*arrs, tr.features, tr.alpha, cfg.weights, cfg.key_subpixel, dtype=dt))
+        obs_all.append(
+            prepare_observations(
+                *arrs, tr.features, tr.alpha, cfg.weights, cfg.key_subpixel, dtype=dt, psi_subpixel=cfg.psi_subpixel
+            )
+        )
     lengths = [len(o) for o in obs_all]
     prep_ms = 1e3 * (time.perf_counter() - t0) / max(sum(lengths), 1)
     t_max = max(lengths)
@@ -510,6 +646,8 @@ def track_batch(
             xs[s][t] = x[j]
             energy[s][t] = float(e[j])
             runtime[s][t] += ms
+        if progress is not None:
+            progress(t + 1, t_max)
     results = []
     k_t = torch.as_tensor(k, dtype=dt)
     for s in range(n_seq):
@@ -548,8 +686,60 @@ def _stack(parts: list[Observations]) -> Observations:
 
 
 def track_sequence(net_out, K, config: FitterConfig, model, init=None) -> FitResult:
-    """Track the frames of ONE sequence in time order (:func:`track_batch` with one sequence)."""
-    return track_batch([net_out], K, config, model, None if init is None else [init])[0]
+    """Track the frames of ONE sequence in time order (:func:`track_sequences` with one sequence)."""
+    return track_sequences([net_out], K, config, model, None if init is None else [init])[0]
+
+
+def track_frames_online(net_out, K, config: FitterConfig, model, progress=None) -> FitResult:
+    """One sequence in time order with a progress callback ``progress(done, total)`` (``hands track``)."""
+    return track_sequences([net_out], K, config, model, progress=progress)[0]
+
+
+def _take(net_out, index: np.ndarray) -> dict[str, np.ndarray]:
+    return dict(zip(("seg_prob", "dense", "heat", "intra", "inter"), (a[index] for a in _arrays(net_out)), strict=True))
+
+
+def track_batch(net_out, frames, config: FitterConfig, model, tracker: Tracker | None = None) -> FitResult:
+    """Track every sequence of a frame set, all sequences batched (:func:`track_sequences`).
+
+    Args:
+        net_out: network outputs of all ``N`` frames (``NetOutput`` or a dict of its five arrays).
+        frames: the :class:`~hands.papers.rgb2hands.frames.TwoHandFrames` they belong to (``sequence``,
+            ``frame`` order and ``K`` are read; every sequence is tracked from its own first frame).
+        config: :class:`FitterConfig`.
+        model: :class:`~hands.models.two_hands.TwoHandModel`.
+        tracker: a :class:`Tracker` to reuse.
+
+    Returns:
+        One :class:`FitResult` of the ``N`` frames in the order of ``frames``.
+    """
+    seqs = frames.sequences()
+    n = len(frames)
+    if _arrays(net_out)[0].shape[0] != n:
+        raise ValueError(f"track_batch: net_out has {_arrays(net_out)[0].shape[0]} frames, frames has {n}")
+    ks = [_check_k(frames.K[idx]) for idx in seqs]
+    if not all(np.allclose(k, ks[0]) for k in ks):
+        raise ValueError("track_batch: sequences with different cameras (K) cannot share one batch")
+    order = [idx[np.argsort(frames.frame[idx], kind="stable")] for idx in seqs]
+    parts = track_sequences([_take(net_out, idx) for idx in order], ks[0], config, model, tracker=tracker)
+    out = {}
+    for f in (
+        "keypoints3d",
+        "keypoints2d",
+        "betas",
+        "pose",
+        "global_orient",
+        "transl",
+        "runtime_ms",
+        "missed",
+        "energy",
+    ):
+        first = getattr(parts[0], f)
+        arr = np.zeros((n, *first.shape[1:]), dtype=first.dtype)
+        for idx, res in zip(order, parts, strict=True):
+            arr[idx] = getattr(res, f)
+        out[f] = arr
+    return FitResult(**out)
 
 
 def observation_arrays_from_truth(
