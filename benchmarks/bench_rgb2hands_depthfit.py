@@ -9,6 +9,10 @@ process (less sensitive to other processes on a shared machine), the mean 3-D ke
 Mueller et al. 33 ms/frame (GPU / their own hardware), the RGB fitter 47 ms/frame; the issue's claim is offline
 >= 50x the RGB fitter (~10-20 ms/frame here).
 
+Measured 2026-12-15 (``--sequences 2 --frames 2``, 64 px, TZIONAS-like, machine loaded: load average 4-6 on 2
+cores, ``nice -n 19``): real-time 10 it x 1: 2466-3418 ms/frame wall, ~1400 ms/frame CPU; offline 100 it x 4:
+30439 ms/frame wall, 15502 CPU (12.3x); offline 50 it x 8 (default): 59033 ms/frame wall, 20211 CPU (17.3x).
+
 Run: ``python benchmarks/bench_rgb2hands_depthfit.py [--sequences S] [--frames F] [--px P] [--regime R]
 [--offline-iterations N] [--offline-restarts R] [--threads T] [--float64]``
 """

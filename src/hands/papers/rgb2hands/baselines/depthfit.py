@@ -89,6 +89,13 @@ sphere radii (from the shape at the start of each frame's solve).
 Batching: frames of the same time index of all sequences are solved together (one batch, times the restarts);
 ``runtime_ms`` of a frame is the time of its batch divided by the frames in it. The module imports torch lazily
 (the CLI can import it cheaply).
+
+Measured (64 px, float32, 2 shared CPU cores under load, ``nice -n 19``; ``benchmarks/bench_rgb2hands_depthfit.py``):
+real-time ~1.4 s/frame CPU (2.5-3.4 s wall), offline ~20 s/frame CPU (30-60 s wall), offline / real-time 12-17x
+in the same run. The forward-mode Jacobian dominates (~55 ms CPU per frame and iteration, a third of it the LBS
+tangents of the two meshes), so neither variant is real-time here. From the centroid start a local LM lands in
+local minima: first frames of 4 TZIONAS-like sequences, mean keypoint error real-time 32.5 mm / 2.97 px, offline
+23.6 mm / 2.2 px (lower energy on every frame; the energy at the truth is lower still, ~0.3-0.6 vs 1.7-7).
 """
 
 from __future__ import annotations
