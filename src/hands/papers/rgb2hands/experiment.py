@@ -134,39 +134,11 @@ def _predict(predictor: Any, frames: Any, batch_size: int) -> tuple[Any, float]:
     return NetOutput.concatenate(parts), ms
 
 
-def fitter_config(fit: dict[str, Any]) -> Any:
-    """The :class:`~hands.papers.rgb2hands.fitter.FitterConfig` of a ``fit`` config section: a term switch ``dense``
-    is the field ``use_dense`` (etc.); every other key is a field of the same name."""
-    from dataclasses import fields
-
-    from hands.papers.rgb2hands.fitter import FitterConfig
-
-    names = {f.name for f in fields(FitterConfig)}
-    kwargs = {}
-    for key, value in fit.items():
-        name = f"use_{key}" if f"use_{key}" in names else key
-        if name not in names:
-            from hands.errors import HandsError
-
-            raise HandsError(f"rgb2hands: fit.{key} is not a fitter setting (known: {', '.join(sorted(names))})")
-        kwargs[name] = value
-    return FitterConfig(**kwargs)
-
-
 def _fit(config: dict[str, Any], net_out: Any, frames: Any, model: Any) -> Any:
-    """The fitter over every sequence of ``frames`` (batched over sequences), as one result in frame order."""
-    from hands.papers.rgb2hands.fitter import FitResult, track_batch
+    """The fitter over every sequence of ``frames`` (batched over sequences), one result in frame order."""
+    from hands.papers.rgb2hands.fitter import FitterConfig, track_batch
 
-    seqs = frames.sequences()
-    fits = track_batch([net_out.subset(idx) for idx in seqs], frames.K[0], fitter_config(config["fit"]), model)
-    order = np.concatenate(seqs)
-    inverse = np.empty_like(order)
-    inverse[order] = np.arange(len(order))
-    joined = {
-        name: np.concatenate([np.asarray(getattr(f, name)) for f in fits])[inverse]
-        for name in FitResult.__dataclass_fields__
-    }
-    return FitResult(**joined)
+    return track_batch(net_out, frames, FitterConfig.from_dict(config["fit"]), model)
 
 
 def _crop(config: dict[str, Any], sets: dict[str, Any], context: Any) -> tuple[Any, dict[str, str]]:

@@ -130,7 +130,7 @@ def track_frames(
     Returns:
         ``(net_out, fit_result)``.
     """
-    from hands.papers.rgb2hands.fitter import track_sequence
+    from hands.papers.rgb2hands.fitter import track_frames_online
     from hands.papers.rgb2hands.module import NetOutput
 
     parts = []
@@ -139,11 +139,13 @@ def track_frames(
         if progress:
             progress("network", min(start + batch_size, len(frames)), len(frames))
     net_out = NetOutput.concatenate(parts)
-    if progress:
-        progress("fit", 0, len(frames))
-    fit = track_sequence(net_out, np.asarray(K, dtype=np.float64), fit_config, model)
-    if progress:
-        progress("fit", len(frames), len(frames))
+    fit = track_frames_online(
+        net_out,
+        np.asarray(K, dtype=np.float64),
+        fit_config,
+        model,
+        progress=(lambda done, total: progress("fit", done, total)) if progress else None,
+    )
     return net_out, fit
 
 
