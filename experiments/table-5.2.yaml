@@ -10,7 +10,8 @@ description: >-
   The baselines are re-implemented on the same frames and named for what they are; the depth fits are given the
   true segmentation. The energy-ablation (Fig. 5.7), data-ablation (Fig. 5.8) and "w.o. smoothing" (Fig. 5.10)
   rows have no published numbers (the thesis shows them as curves only). Published runtime of Boukhayma et al.:
-  516 ms OpenPose crops + 16 ms, shown as 532.
+  "(516) + 16" ms (OpenPose crops + the method), not a single number, so not shown. The depth fits run on
+  TZIONAS-like data only (the thesis has no RGB2HANDS numbers for them).
 rows:
   - name: Ours (full fit)
     published_as: Ours
@@ -59,29 +60,33 @@ profiles:
     seeds: 1
     overrides:
       data: {image_px: 32, n_train_sequences: 1, train_frames: 6, n_test_sequences: 1, test_frames: 10}
-      train: {steps: 2, batch_size: 2}
+      train: {steps: 2, batch_size: 2, warmup_steps: 1}
       model: {width: 4}
-      fit: {iterations: 2}
+      fit: {iterations: 2, init_iterations: 1}
+      crop: {det_steps: 2, kp_steps: 2, mano_steps: 2, det_batch: 2, kp_batch: 4, mano_batch: 4}
+      depth: {iterations: {realtime: 1, offline: 2}, restarts: {offline: 2}}
   smoke:
     seeds: 1
     jobs: 2
     overrides:
-      data: {image_px: 64, n_train_sequences: 4, train_frames: 30, n_test_sequences: 2, test_frames: 30}
-      train: {steps: 60, batch_size: 8}
+      data: {image_px: 64, n_train_sequences: 4, train_frames: 24, n_test_sequences: 2, test_frames: 30}
+      train: {steps: 60, batch_size: 8, warmup_steps: 10}
       model: {width: 8}
+      crop: {det_steps: 60, kp_steps: 60, mano_steps: 60}
+      depth: {iterations: {realtime: 4, offline: 12}, restarts: {offline: 2}}
   full:
     seeds: 3
     jobs: 2
     overrides:
-      data: {image_px: 128, n_train_sequences: 24, train_frames: 60, n_test_sequences: 4, test_frames: 60}
-      train: {steps: 600, batch_size: 8}
+      data: {image_px: 64, n_train_sequences: 30, train_frames: 40, n_test_sequences: 4, test_frames: 40}
+      train: {steps: 1200, batch_size: 8}
       model: {width: 8}
 published:
   source: thesis Table 5.2 (experiments/published/table-5.2.csv)
   values:
     Tzionas et al. (2016): {TZIONAS 2D: 5.04, TZIONAS missed: 0, Runtime: 4960}
     Mueller et al. (2019): {TZIONAS 2D: 10.80, TZIONAS missed: 0, Runtime: 33}
-    Boukhayma et al. (2019): {TZIONAS 2D: 12.91, TZIONAS missed: 13, RGB2HANDS 2D: 19.31, RGB2HANDS 3D: 27.47, RGB2HANDS missed: 20, Runtime: 532}
+    Boukhayma et al. (2019): {TZIONAS 2D: 12.91, TZIONAS missed: 13, RGB2HANDS 2D: 19.31, RGB2HANDS 3D: 27.47, RGB2HANDS missed: 20}
     OpenPose: {TZIONAS 2D: 9.68, TZIONAS missed: 13, RGB2HANDS 2D: 13.32, RGB2HANDS missed: 20, Runtime: 516}
     Ours: {TZIONAS 2D: 13.31, TZIONAS missed: 0, RGB2HANDS 2D: 13.43, RGB2HANDS 3D: 20.02, RGB2HANDS missed: 0, Runtime: 47}
 claims:

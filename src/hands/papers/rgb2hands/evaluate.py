@@ -30,7 +30,7 @@ from hands.metrics.alignment import align_two_hands_translation_scale
 from hands.metrics.pose import auc, pcf_curve, pck_curve
 from hands.papers.rgb2hands.frames import INTERIOR_14, TwoHandFrames
 
-__all__ = ["REF_PX", "curves_of", "score"]
+__all__ = ["REF_PX", "curves_of", "score", "undefined"]
 
 REF_PX = 256  # 2-D errors are also reported in pixels of a 256-px image (the scene camera's native size)
 
@@ -97,7 +97,7 @@ def score(
         f"{prefix}_2d_px": _mean(e["e2"], e["mask2"], missed),
         f"{prefix}_missed": float(missed.sum()),
         f"{prefix}_frames": float(len(missed)),
-        f"{prefix}_runtime_ms": float(np.mean(result.runtime_ms)),
+        f"{prefix}_runtime_ms": float(np.nanmean(result.runtime_ms)),  # NaN: frames a method did not run on
     }
     m[f"{prefix}_2d_px_256"] = None if m[f"{prefix}_2d_px"] is None else m[f"{prefix}_2d_px"] * px_scale
     curves: dict[str, tuple[np.ndarray, np.ndarray]] = {}
@@ -121,6 +121,13 @@ def score(
             curves[f"{prefix}_{name}"] = (t3, 100.0 * y)
             m[f"{prefix}_{name}_auc"] = auc(t3, y)
     return m, curves
+
+
+def undefined(prefix: str) -> dict[str, None]:
+    """Every metric of :func:`score` as None: a method that was not run on this test set."""
+    keys = ("2d_px", "2d_px_256", "3d_mm", "missed", "frames", "runtime_ms")
+    aucs = tuple(f"{c}_auc" for c in ("pck2d", "pcf2d", "pck3d", "pcf3d"))
+    return {f"{prefix}_{k}": None for k in keys + aucs}
 
 
 def curves_of(curves: dict[str, tuple[np.ndarray, np.ndarray]]) -> dict[str, tuple[list[float], list[float]]]:

@@ -53,6 +53,7 @@ def shared_model(
     build: Callable[[], Any],
     save: Callable[[Any, Path], None],
     load: Callable[[Path], Any],
+    per_seed: bool = True,
 ) -> tuple[Any, dict[str, str]]:
     """A trained model shared by rows: load it if a row already trained it, else train, store and return it.
 
@@ -62,6 +63,8 @@ def shared_model(
         context: the row's :class:`hands.harness.context.RowContext`.
         build: trains the model (logs through the row's logger).
         save: writes the model to a path; load: reads it back.
+        per_seed: False for what does not depend on the run seed (a deterministic fit with no training): it is
+            computed once and every seed's row reuses it (their spread is then 0 by construction).
 
     Returns:
         ``(model, info)`` with ``info = {"shared.<kind>": fingerprint, "shared.<kind>_run": run that trained it,
@@ -69,7 +72,7 @@ def shared_model(
     """
     from hands.fileio import file_lock
 
-    payload = {"kind": kind, "key": key, "seed": context.seed, "hand_model": context.hand_model}
+    payload = {"kind": kind, "key": key, "seed": context.seed if per_seed else None, "hand_model": context.hand_model}
     payload["data_dir"] = str(context.data_dir) if context.data_dir else None
     payload["code"] = _code_digest()
     fp = hashlib.sha256(json.dumps(payload, sort_keys=True, default=str).encode()).hexdigest()[:16]
@@ -111,6 +114,7 @@ def _network(config: dict[str, Any], sets: dict[str, Any], context: Any) -> tupl
     from hands.papers.rgb2hands.module import load_predictor, train_network
 
     train_sets = _training_sets(sets, config["data"])
+    config = {**config, "train": {"seed": context.seed, **config["train"]}}  # the batch stream follows the run seed
     key = {"data": config["data"], "model": config["model"], "train": config["train"]}
 
     def build():
@@ -149,12 +153,57 @@ def _crop(config: dict[str, Any], sets: dict[str, Any], context: Any) -> tuple[A
     )
 
     train_sets = _training_sets(sets, config["data"])
-    key = {"data": config["data"], "crop": config["crop"]}
+    crop = {"seed": context.seed, **config["crop"]}  # initialisation and training streams follow the run seed
+    key = {"data": config["data"], "crop": crop}
 
     def build():
-        return train_crop_baselines(config["crop"], train_sets, context.trainer)
+        return train_crop_baselines(crop, train_sets, context.trainer)
 
     return shared_model("crop", key, context, build, save_crop_baselines, load_crop_baselines)
+
+
+def _pickle_save(obj: Any, path: Path) -> None:
+    import pickle
+
+    path.write_bytes(pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL))
+
+
+def _pickle_load(path: Path) -> Any:
+    import pickle
+
+    return pickle.loads(path.read_bytes())
+
+
+def _depth(config: dict[str, Any], sets: dict[str, Any], method: str, model: Any, context: Any) -> tuple[dict, dict]:
+    """The depth fits on TZIONAS-like data (Table 5.2 has no RGB2HANDS numbers for them): real-time over every
+    frame in order; offline on the annotated frames only, each from the previous annotated frame (it is an offline
+    per-frame optimisation; running it on every frame would cost ~5x more and score nothing more). Deterministic
+    (no training, fixed restart seed): computed once and shared by the seeds."""
+    from hands.papers.rgb2hands.baselines.depthfit import fit_depth_sequences
+
+    variant = method.removeprefix("depth_")
+    frames = sets["test_tzionas"]
+
+    def build():
+        sub = frames if variant == "realtime" else frames.subset(np.flatnonzero(frames.annotated))
+        res = fit_depth_sequences(sub, variant, config["depth"], model)
+        if variant == "realtime":
+            return res
+        n = len(frames)
+        full = {
+            "keypoints3d": np.full((n, 2, 21, 3), np.nan),
+            "keypoints2d": np.full((n, 2, 21, 2), np.nan),
+            "missed": np.zeros(n, dtype=bool),
+            "runtime_ms": np.full(n, np.nan),
+        }
+        ann = np.flatnonzero(frames.annotated)
+        for name in full:
+            full[name][ann] = np.asarray(getattr(res, name))
+        return type(res)(**full)
+
+    key = {"data": config["data"], "depth": config["depth"], "method": method}
+    result, info = shared_model(f"depth-{variant}", key, context, build, _pickle_save, _pickle_load, per_seed=False)
+    return {"tzionas": result}, info
 
 
 # ------------------------------------------------------------------------------------------------------ run_row
@@ -199,22 +248,21 @@ def run_row(config: dict[str, Any], context: Any) -> dict[str, float]:
         for prefix, name, _ in TEST_SETS:
             results[prefix] = baselines.predict(sets[name])[key]
     elif method in DEPTH:
-        from hands.papers.rgb2hands.baselines.depthfit import fit_depth_sequences
-
-        variant = method.removeprefix("depth_")
-        for prefix, name, _ in TEST_SETS:
-            results[prefix] = fit_depth_sequences(sets[name], variant, config["depth"], model)
+        results, params = _depth(config, sets, method, model, context)
     else:  # pragma: no cover - RANGES validates model.method before anything runs
         raise ValueError(f"unknown method {method!r}")
 
     for prefix, name, all_2d in TEST_SETS:
+        if prefix not in results:  # a method not run on this set (the depth fits on RGB2HANDS-like data)
+            metrics.update(ev.undefined(prefix))
+            continue
         m, curves = ev.score(results[prefix], sets[name], prefix, all_2d, ev_cfg["pck_max_px"], ev_cfg["pck_max_mm"])
         metrics.update(m)
         for cname, (x, y) in ev.curves_of(curves).items():
             unit = "mm" if "3d" in cname else f"px of a {ev.REF_PX}-px image"
             what = "frames" if "pcf" in cname else "keypoints"
             context.log_curve(cname, x, y, f"error threshold ({unit})", f"correct {what} (%)")
-    metrics["runtime_ms"] = float(np.mean([np.mean(results[p].runtime_ms) for p, _, _ in TEST_SETS]))
+    metrics["runtime_ms"] = float(np.nanmean(np.concatenate([np.asarray(r.runtime_ms) for r in results.values()])))
 
     logger = context.logger
     if logger is not None and params:

@@ -105,6 +105,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from hands.papers.rgb2hands.baselines import MethodResult
+from hands.papers.rgb2hands.config import CROP as _CROP
 from hands.papers.rgb2hands.frames import TwoHandFrames
 
 __all__ = [
@@ -141,39 +142,7 @@ KP_STRIDE = 2  # output stride of the crop heatmaps: cell (i, j) <-> crop pixel 
 DETECTED, LOW_SCORE, BAD_BOX, SUPPRESSED = 0, 1, 2, 3  # detection status per hand
 
 #: Defaults of every setting (``config`` of :func:`train_crop_baselines` overrides any of them).
-CROP_DEFAULTS: dict[str, Any] = {
-    # hand detector (full image)
-    "det_width": 16,  # channels of the first layer (then 2x, 2x)
-    "det_steps": 900,  # optimiser steps
-    "det_batch": 16,  # frames per step
-    "det_lr": 2e-3,  # Adam learning rate (half-cosine decay to 0 over the steps, for every network)
-    "det_conf": 0.2,  # heatmap peak (sigmoid) a hand needs to be detected
-    "det_nms_iou": 0.5,  # two boxes overlapping more than this are one hand (the weaker is dropped)
-    "det_candidates": 4,  # heatmap peaks considered per frame
-    "det_min_size": 0.03,  # sanity: box size >= this x the image's longer edge
-    "det_max_size": 0.9,  # sanity: box size <= this x the image's longer edge
-    # crops
-    "crop_px": 48,  # crop edge, pixels (a multiple of 8)
-    "crop_scale": 1.5,  # crop side = this x the box size (the box is the tight keypoint box's longer edge)
-    "crop_jitter_shift": 0.08,  # training crops: centre += N(0, this x size) per axis
-    "crop_jitter_scale": 0.08,  # training crops: size x exp(N(0, this))
-    # crop 2-D heatmap detector (OpenPose style)
-    "kp_width": 16,
-    "kp_steps": 500,
-    "kp_batch": 32,  # crops per step
-    "kp_lr": 2e-3,
-    "kp_sigma": 1.0,  # Gaussian radius of the target heatmaps, output cells (= 2 crop pixels)
-    # crop MANO regression (Boukhayma et al. style)
-    "mano_width": 16,
-    "mano_steps": 900,
-    "mano_batch": 32,
-    "mano_lr": 1e-3,
-    "w_2d": 1.0,  # weight of e_2d (percent of the crop edge)
-    "w_3d": 1.0,  # weight of e_3d (cm)
-    "w_beta": 0.01,  # L2 prior on betas
-    "w_pose": 0.01,  # L2 prior on the articulation (radians^2)
-    "seed": 0,  # seed of the training streams (jitter, sampling)
-}
+CROP_DEFAULTS: dict[str, Any] = _CROP  # its one home: hands.papers.rgb2hands.config (torch-free)
 
 
 def resolve_crop_config(config: dict[str, Any] | None) -> dict[str, Any]:

@@ -107,6 +107,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from hands.papers.rgb2hands.config import DEPTH as _DEPTH
+
 if TYPE_CHECKING:
     from hands.models.two_hands import TwoHandModel
     from hands.papers.rgb2hands.frames import TwoHandFrames
@@ -136,40 +138,7 @@ NOTE = (
     "methods they stand for segment the hands themselves, and the RGB method predicts its own segmentation."
 )
 
-DEPTHFIT_DEFAULTS: dict[str, Any] = {
-    # budget: the only difference between the variants
-    "iterations": {"realtime": 10, "offline": 50},  # LM iterations per frame (per start)
-    "restarts": {"realtime": 1, "offline": 8},  # starts per frame: the warm start + (restarts - 1) perturbed ones
-    "restart_noise": {"pose": 0.1, "global_orient": 0.1, "transl": 0.01},  # std of the perturbations, rad / m
-    "seed": 0,  # of the restart perturbations
-    # data
-    "n_points": 128,  # depth points per hand (data-to-model term)
-    "face_stride": 2,  # every k-th face of a hand in the model-to-data depth term
-    "vertex_stride": 2,  # every k-th vertex of a hand in the silhouette term
-    "min_points": 10,  # a hand with fewer segmented depth pixels is not tracked in that frame
-    "tau_occ_m": 0.015,  # |z - D| above which a front-facing face counts as self-occluded (m)
-    "edge_m": 0.01,  # a depth pixel quad spanning more than this is a depth edge: no two-sided depth residual (m)
-    "free_space_tol_m": 0.005,  # tolerance of the free-space violation on the other hand's pixels (m)
-    "sil_margin_px": 0.7,  # silhouette residual = max(0, DT - margin) (pixels)
-    "depth_offset_m": 0.01,  # initial mesh centroid behind the point-cloud centroid (m)
-    # weights (multiply each term's mean squared residual; units in the module docstring)
-    "w_d2m_plane": 1.0,  # mm^2
-    "w_d2m_point": 0.01,  # mm^2
-    "w_m2d_depth": 0.5,  # mm^2
-    "w_sil": 5.0,  # px^2
-    "w_shape": 0.05,  # per coefficient^2 (summed)
-    "w_pose": 1.0,  # rad^2 beyond the threshold
-    "pose_threshold": 2.0,  # rad, |theta - theta_mean| not penalised below it
-    "w_sym": 0.1,  # (beta_l - beta_r)^2
-    "w_temporal_shape": 1.0,
-    "w_temporal_pose": 1.0,  # rad^2
-    "w_temporal_global": 1.0,  # rad^2
-    "w_temporal_transl": 0.01,  # mm^2
-    "w_collision": 1.0,  # mm^2 per sphere
-    # solver
-    "damping": 1e-3,
-    "min_damping": 1e-7,
-}
+DEPTHFIT_DEFAULTS: dict[str, Any] = _DEPTH  # its one home: hands.papers.rgb2hands.config (torch-free)
 
 # Right hand "palm to the camera, fingers up" (hands.data.motion at zero yaw/pitch/roll); left = M R M.
 _R0 = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
