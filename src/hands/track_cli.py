@@ -105,7 +105,7 @@ def run(args: argparse.Namespace) -> int:
         from hands.papers.rgb2hands.module import load_predictor
 
         predictor = load_predictor(ckpt)
-        px = int(predictor.image_px)
+        px = int(predictor.image_px or 64)
         small, crop = track.square_crop(frames, px)
         cam = default_camera().resized(px, px)
         K = cam.K.copy()

@@ -232,3 +232,20 @@ def test_untrained_detector_misses_frames(trained, frames):
     assert res.missed.all()
     assert np.isnan(res.keypoints2d).all() and np.isnan(res.keypoints3d).all()
     np.testing.assert_allclose(res.runtime_ms, res.params["detect_ms"])
+
+
+def test_save_and_load_round_trip(tmp_path, trained, frames):
+    """A saved, reloaded CropBaselines predicts exactly what the trained one does; a corrupt file is one line."""
+    from hands.errors import HandsError
+    from hands.papers.rgb2hands.baselines.crop import load_crop_baselines, save_crop_baselines
+
+    path = save_crop_baselines(trained, tmp_path / "crop.pt")
+    again = load_crop_baselines(path)
+    a, b = trained.predict(frames), again.predict(frames)
+    for name in a:
+        np.testing.assert_array_equal(a[name].missed, b[name].missed)
+        np.testing.assert_allclose(a[name].keypoints2d, b[name].keypoints2d, equal_nan=True)
+        np.testing.assert_allclose(a[name].keypoints3d, b[name].keypoints3d, equal_nan=True)
+    (tmp_path / "bad.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(HandsError, match="bad.pt: not a crop-baselines checkpoint"):
+        load_crop_baselines(tmp_path / "bad.pt")

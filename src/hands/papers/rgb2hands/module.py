@@ -265,9 +265,14 @@ class Predictor:
             requiring gradients).
         model_config: the ``model`` section it was built from (stored in checkpoints).
         batch_size: frames per forward pass.
+        image_px: the side of the square frames it was trained on (``data.image_px``; stored in checkpoints,
+            ``hands track`` resizes to it), None if unknown.
     """
 
-    def __init__(self, net: RGB2HandsNet, model_config: dict[str, Any], batch_size: int = 16) -> None:
+    def __init__(
+        self, net: RGB2HandsNet, model_config: dict[str, Any], batch_size: int = 16, image_px: int | None = None
+    ) -> None:
+        self.image_px = None if image_px is None else int(image_px)
         self.net = net.eval()
         for p in self.net.parameters():
             p.requires_grad_(False)
@@ -309,7 +314,8 @@ class Predictor:
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_name(path.name + f".tmp{os.getpid()}")
         state = {k: v.detach().cpu() for k, v in self.net.state_dict().items()}
-        torch.save({"format": CHECKPOINT_FORMAT, "model": self.model_config, "state_dict": state}, tmp)
+        blob = {"format": CHECKPOINT_FORMAT, "model": self.model_config, "state_dict": state, "image_px": self.image_px}
+        torch.save(blob, tmp)
         os.replace(tmp, path)
         return path
 
@@ -333,7 +339,7 @@ def load_predictor(path: str | Path, batch_size: int = 16) -> Predictor:
     except Exception as e:  # noqa: BLE001 - any failure to read it is the same user error
         why = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
         raise HandsError(f"{path}: not a readable rgb2hands network checkpoint ({why[:200]})") from None
-    return Predictor(net, model_config, batch_size)
+    return Predictor(net, model_config, batch_size, ckpt.get("image_px"))
 
 
 def train_network(config: dict[str, Any], train_sets: dict[str, TwoHandFrames], trainer: Any) -> Predictor:
@@ -366,4 +372,4 @@ def train_network(config: dict[str, Any], train_sets: dict[str, TwoHandFrames], 
     loader = torch.utils.data.DataLoader(stream, batch_size=None, num_workers=0)
     trainer.fit(module, train_dataloaders=loader)
     net = module.net.cpu()
-    return Predictor(net, module.config["model"])
+    return Predictor(net, module.config["model"], image_px=(config.get("data") or {}).get("image_px"))

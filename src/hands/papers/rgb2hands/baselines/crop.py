@@ -949,12 +949,21 @@ def train_crop_baselines(
 
 
 def save_crop_baselines(baselines: CropBaselines, path: str | Path) -> Path:
-    """Write trained crop baselines (the whole object, CPU) to ``path`` atomically; returns the path."""
+    """Write trained crop baselines (config, the three networks' weights, training history) atomically."""
     import os
 
     path = Path(path)
     tmp = path.with_name(path.name + f".tmp{os.getpid()}")
-    torch.save({"format": "hands.rgb2hands.crop/1", "baselines": baselines}, tmp)
+    blob = {
+        "format": "hands.rgb2hands.crop/1",
+        "config": baselines.config,
+        "n_betas": baselines.mano.n_betas,
+        "state": {k: getattr(baselines, k).state_dict() for k in ("detector", "keypoints", "mano")},
+        "history": baselines.history,
+        "train_seconds": baselines.train_seconds,
+        "train_cpu_seconds": baselines.train_cpu_seconds,
+    }
+    torch.save(blob, tmp)
     os.replace(tmp, path)
     return path
 
@@ -962,11 +971,31 @@ def save_crop_baselines(baselines: CropBaselines, path: str | Path) -> Path:
 def load_crop_baselines(path: str | Path) -> CropBaselines:
     """Read what :func:`save_crop_baselines` wrote; a missing or corrupt file is a one-line HandsError."""
     from hands.errors import HandsError
+    from hands.models.hand_model import load_hand_model
 
     try:
         blob = torch.load(Path(path), map_location="cpu", weights_only=False)
+        if not isinstance(blob, dict) or blob.get("format") != "hands.rgb2hands.crop/1":
+            raise ValueError("unknown format")
+        c = blob["config"]
+        nets = {
+            "detector": HandDetectorNet(int(c["det_width"])),
+            "keypoints": CropHeatmapNet(int(c["kp_width"])),
+            "mano": CropManoNet(int(c["mano_width"]), int(c["crop_px"]), int(blob["n_betas"])),
+        }
+        for name, net in nets.items():
+            net.load_state_dict(blob["state"][name])
+            net.eval()
     except Exception as exc:  # noqa: BLE001 - any unreadable file is the same user error
-        raise HandsError(f"{path}: not a crop-baselines checkpoint ({type(exc).__name__})") from None
-    if not isinstance(blob, dict) or blob.get("format") != "hands.rgb2hands.crop/1":
-        raise HandsError(f"{path}: not a crop-baselines checkpoint (unknown format)")
-    return blob["baselines"]
+        raise HandsError(f"{path}: not a crop-baselines checkpoint ({type(exc).__name__}: {exc})") from None
+    hand = load_hand_model("builtin", "right", dtype=torch.float32).eval()
+    return CropBaselines(
+        c,
+        nets["detector"],
+        nets["keypoints"],
+        nets["mano"],
+        hand,
+        blob["history"],
+        blob["train_seconds"],
+        blob["train_cpu_seconds"],
+    )
