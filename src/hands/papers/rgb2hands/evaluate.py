@@ -40,19 +40,26 @@ def _errors(result: Any, frames: TwoHandFrames, all_joints_2d: bool) -> dict[str
     j = list(INTERIOR_14)
     gt2 = frames.keypoints2d[ann][:, :, j]  # (n, 2, 14, 2)
     gt3 = frames.keypoints3d[ann][:, :, j]
-    visible = ~frames.occluded[ann][:, :, j]  # (n, 2, 14)
+    # a joint without an annotation (NaN: the user's data) is never scored; 3-D only where visible and given
+    has2 = np.isfinite(gt2).all(-1)
+    visible = ~frames.occluded[ann][:, :, j] & has2  # (n, 2, 14)
+    gt2 = np.nan_to_num(gt2)
+    has3 = visible & np.isfinite(gt3).all(-1)
+    gt3 = np.nan_to_num(gt3)
     missed = np.asarray(result.missed, dtype=bool)[ann]
     p2 = np.asarray(result.keypoints2d, dtype=np.float64)[ann][:, :, j]
     p3 = np.asarray(result.keypoints3d, dtype=np.float64)[ann][:, :, j]
-    mask2 = np.ones_like(visible) if all_joints_2d else visible
+    mask2 = has2 if all_joints_2d else visible
     e2 = np.linalg.norm(p2 - gt2, axis=-1)  # (n, 2, 14) px
     has3d = bool(np.isfinite(p3[~missed]).all()) and (~missed).any()
     e3 = np.full(e2.shape, np.nan)
     if has3d:
         ok = ~missed
-        aligned = align_two_hands_translation_scale(p3[ok], gt3[ok], visible[ok])
-        e3[ok] = np.linalg.norm(aligned - gt3[ok], axis=-1) * 1000.0
-    return {"e2": e2, "e3": e3, "mask2": mask2, "mask3": visible, "missed": missed, "has3d": np.array(has3d)}
+        fit = ok & has3.any(axis=(1, 2))  # frames with at least one 3-D annotation
+        aligned = align_two_hands_translation_scale(p3[fit], gt3[fit], has3[fit])
+        e3[fit] = np.linalg.norm(aligned - gt3[fit], axis=-1) * 1000.0
+    has3d = has3d and bool(has3.any())
+    return {"e2": e2, "e3": e3, "mask2": mask2, "mask3": has3, "missed": missed, "has3d": np.array(has3d)}
 
 
 def _mean(e: np.ndarray, mask: np.ndarray, missed: np.ndarray) -> float | None:

@@ -213,8 +213,17 @@ def run_row(config: dict[str, Any], context: Any) -> dict[str, float]:
     from hands.models.two_hands import TwoHandModel
     from hands.papers.rgb2hands.synthetic import make_sets
 
+    from hands.papers.rgb2hands.userdata import is_user_frames
+
     sets = make_sets(config["data"], context.hand_model, context.cache_dir, context.seed, context.data_dir)
     method = config["model"]["method"]
+    user = {prefix for prefix, name, _ in TEST_SETS if is_user_frames(sets[name])}
+    if user and method in ("oracle", *DEPTH):
+        # the user's frames have no ground-truth maps (the oracle) and no depth (the depth fits): not applicable
+        out = {"runtime_ms": None}
+        for prefix, _, _ in TEST_SETS:
+            out.update(ev.undefined(prefix))
+        return out
     ev_cfg = config["eval"]
     model = TwoHandModel(context.hand_model, dtype=torch.float32)
     metrics: dict[str, float] = {}
