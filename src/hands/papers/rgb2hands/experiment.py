@@ -212,7 +212,6 @@ def run_row(config: dict[str, Any], context: Any) -> dict[str, float]:
 
     from hands.models.two_hands import TwoHandModel
     from hands.papers.rgb2hands.synthetic import make_sets
-
     from hands.papers.rgb2hands.userdata import is_user_frames
 
     sets = make_sets(config["data"], context.hand_model, context.cache_dir, context.seed, context.data_dir)
