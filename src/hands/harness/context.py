@@ -32,6 +32,9 @@ class RowContext:
         cache_dir: where generated data is cached by fingerprint (shared between rows and runs).
         work_dir: a scratch folder for this row; files put in ``work_dir / "artifacts"`` are logged.
         trainer_overrides: the config's ``trainer`` section, passed through to Lightning.
+        code_fp: the fingerprint of the code that computes the row (``hands.code_fingerprint``, part of the reuse
+            key); a paper that caches what several rows share (e.g. one trained network) keys it on this too.
+        data_fp: the data fingerprint (``hands.data_fingerprint``).
     """
 
     seed: int
@@ -46,6 +49,8 @@ class RowContext:
     cache_dir: Path
     work_dir: Path
     trainer_overrides: dict[str, Any] = field(default_factory=dict)
+    code_fp: str = ""
+    data_fp: str = ""
     curves: dict[str, dict[str, Any]] = field(default_factory=dict)
     images: dict[str, str] = field(default_factory=dict)
     _logger: Any = None

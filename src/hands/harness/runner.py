@@ -868,6 +868,8 @@ def _compute(s: Session, item: Item, parent: str | None, run_id: str) -> RunReco
                 cache_dir=s.project.cache,
                 work_dir=Path(tmp),
                 trainer_overrides=dict(item.config.get("trainer", {}) or {}),
+                code_fp=item.code_fp,
+                data_fp=item.data_fp,
             )
             started = time.time()
             saved_uri = os.environ.get("MLFLOW_TRACKING_URI")  # Lightning's MLFlowLogger sets it process-wide

@@ -40,12 +40,6 @@ TEST_SETS = (("tzionas", "test_tzionas", False), ("rgb2hands", "test_rgb2hands",
 
 
 # ----------------------------------------------------------------------------------------- shared trained models
-def _code_digest() -> str:
-    from hands.harness.project import code_fingerprint
-
-    return code_fingerprint("hands.papers.rgb2hands.experiment:run_row").digest
-
-
 def shared_model(
     kind: str,
     key: dict[str, Any],
@@ -74,7 +68,8 @@ def shared_model(
 
     payload = {"kind": kind, "key": key, "seed": context.seed if per_seed else None, "hand_model": context.hand_model}
     payload["data_dir"] = str(context.data_dir) if context.data_dir else None
-    payload["code"] = _code_digest()
+    payload["code"] = context.code_fp  # what the runner keys reuse on: a code change retrains
+    payload["data"] = context.data_fp
     fp = hashlib.sha256(json.dumps(payload, sort_keys=True, default=str).encode()).hexdigest()[:16]
     folder = Path(context.cache_dir) / "models"
     folder.mkdir(parents=True, exist_ok=True)
