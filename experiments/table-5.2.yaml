@@ -104,7 +104,12 @@ claims:
   - {kind: better, a: Ours (full fit), b: [Crop MANO regression (Boukhayma et al. style)], column: RGB2HANDS 3D, source: "5.6.3 (Fig. 5.10): substantially better PCK curves than Boukhayma et al."}
   - {kind: better, a: Ours (full fit), b: [Crop 2-D heatmaps (OpenPose style)], column: RGB2HANDS 2D PCF AUC, source: "5.6.3: OpenPose's percentage of correct frames is substantially lower"}
   - {kind: greater, a: Crop 2-D heatmaps (OpenPose style), b: [Ours (full fit)], factor: 0.9, column: RGB2HANDS 2D PCK AUC, text: "the 2-D detector's PCK is competitive (its AUC >= 0.9 x the proposed method's)", source: "5.6.3: OpenPose appears to produce good results in terms of the percentage of correct individual keypoints"}
-  - {kind: best, row: "Depth fit, offline (Tzionas et al. style)", column: TZIONAS 2D, source: "Table 5.2: the offline depth-based method has the lowest 2-D error on TZIONAS"}
+  - kind: best
+    row: "Depth fit, offline (Tzionas et al. style)"
+    among: [Ours (full fit), Crop MANO regression (Boukhayma et al. style), Crop 2-D heatmaps (OpenPose style), "Depth fit, real-time (Mueller et al. style)"]
+    column: TZIONAS 2D
+    text: the offline depth fit has the lowest 2-D error on TZIONAS-like data among the compared methods
+    source: "Table 5.2: the offline depth-based method has the lowest 2-D error on TZIONAS"
   - {kind: greater, a: "Depth fit, offline (Tzionas et al. style)", b: [Ours (full fit)], factor: 50, column: Runtime, text: "the offline depth fit is >= 50x slower than the proposed method", source: "5.6.3: theirs is an offline method that is about 100 times slower"}
   - {kind: better, a: w.o. smoothing, b: [Crop MANO regression (Boukhayma et al. style)], column: RGB2HANDS 3D, source: "5.6.3 (Fig. 5.10): without temporal smoothing the proposed method still outperforms the competitors"}
   - {kind: better, a: w.o. smoothing, b: [Crop MANO regression (Boukhayma et al. style), Crop 2-D heatmaps (OpenPose style)], column: RGB2HANDS 2D PCF AUC, source: "5.6.3 (Fig. 5.10): without temporal smoothing the proposed method still outperforms the competitors"}
