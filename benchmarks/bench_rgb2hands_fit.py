@@ -14,14 +14,16 @@ fast but wrong variant shows.
 
 Baseline: on ``--scipy-frames`` frames (frame 1 of sequences 0.., started from our fit of frame 0), ONE segment of
 the frame's energy (the boundary/overlap selections fixed at the start, ``boundary_updates = 1``), the same residual
-function in float64 for both: ``hands.fitting.solve`` (10 iterations, forward-mode Jacobian) vs
+function in float64 for both: ``hands.fitting.solve`` (10 iterations, coloured ``--scipy-jacobian``: central
+differences, as the fitter's ``"central64-sparse"`` does in float64) vs
 ``scipy.optimize.least_squares(method="lm")`` (MINPACK, its own finite differences), scipy's time taken at its first
 evaluation whose energy is <= ours (a lower bound of what scipy needs to match us).
 
-The machine may be shared: the load average is printed; figures are as measured under it.
+Times are process CPU time (the machine may be shared; the load average is printed), wall time next to it; with 2
+threads the CPU time counts both.
 
 Run: ``python benchmarks/bench_rgb2hands_fit.py [--px 64] [--sequences 4] [--frames 6] [--threads 1 2]
-[--dtype float32 float64] [--jacobian forward central] [--scipy-frames 2]``
+[--dtype float32 float64] [--jacobian central64-sparse forward-sparse] [--scipy-frames 2]``
 """
 
 from __future__ import annotations
@@ -69,17 +71,17 @@ def scipy_time_to_energy(fn64, x0: np.ndarray, target: float) -> tuple[float, fl
     from scipy.optimize import least_squares
 
     reached = [None]
-    t0 = time.perf_counter()
+    t0 = time.process_time()
 
     def fun(x):
         with torch.no_grad():
             r = fn64(torch.from_numpy(x)[None])[0].numpy()
         if reached[0] is None and float(r @ r) <= target * (1.0 + 1e-6):
-            reached[0] = time.perf_counter() - t0
+            reached[0] = time.process_time() - t0
         return r
 
     sol = least_squares(fun, x0, method="lm", max_nfev=20000)
-    total = time.perf_counter() - t0
+    total = time.process_time() - t0
     return (reached[0] if reached[0] is not None else float("nan")), 2.0 * float(sol.cost), total, int(sol.nfev)
 
 
@@ -90,8 +92,9 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=6)
     ap.add_argument("--threads", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--dtype", nargs="+", default=["float32", "float64"])
-    ap.add_argument("--jacobian", nargs="+", default=["forward-sparse", "forward", "central"])
+    ap.add_argument("--jacobian", nargs="+", default=["central64-sparse", "forward-sparse", "central-sparse"])
     ap.add_argument("--scipy-frames", type=int, default=2)
+    ap.add_argument("--scipy-jacobian", default="central", help="our Jacobian in the scipy comparison (coloured)")
     args = ap.parse_args()
 
     model = TwoHandModel(dtype=torch.float32)
@@ -102,7 +105,10 @@ def main() -> None:
         f"torch {torch.__version__}, {args.sequences} sequences x {args.frames} frames at {args.px} px, two hands, "
         f"10 LM iterations per frame; load average {load:.1f} on {os.cpu_count()} CPUs"
     )
-    head = f"{'threads':>7} | {'dtype':>7} | {'jacobian':>8} | {'mode':>10} | {'ms/frame':>8} | {'3-D err mm':>10}"
+    head = (
+        f"{'threads':>7} | {'dtype':>7} | {'jacobian':>16} | {'mode':>10} | {'cpu ms/fr':>9} | {'wall ms/fr':>10} | "
+        f"{'3-D err mm':>10} | {'energy':>8}"
+    )
     print(head + " | target 20 ms\n" + "-" * (len(head) + 15))
     best = {}
     for n_thr in args.threads:
@@ -112,21 +118,22 @@ def main() -> None:
                 cfg = F.FitterConfig(dtype=dt, jacobian=jac)
                 tracker = F.Tracker(model, cfg)
                 F.track_sequences([seqs[0][0]], cam.K, cfg, model, inits=[seqs[0][1]], tracker=tracker)  # warm-up
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.process_time()
                 res = [F.track_sequences([a], cam.K, cfg, model, inits=[i], tracker=tracker)[0] for a, i, _ in seqs]
-                seq_ms = 1e3 * (time.perf_counter() - t0) / n_total
-                err_seq = aligned_error_mm(res, seqs)
-                t0 = time.perf_counter()
+                seq = (1e3 * (time.process_time() - c0) / n_total, 1e3 * (time.perf_counter() - t0) / n_total)
+                err_seq, e_seq = aligned_error_mm(res, seqs), float(np.mean([r.energy.mean() for r in res]))
+                t0, c0 = time.perf_counter(), time.process_time()
                 res = F.track_sequences(
                     [a for a, _, _ in seqs], cam.K, cfg, model, inits=[i for _, i, _ in seqs], tracker=tracker
                 )
-                bat_ms = 1e3 * (time.perf_counter() - t0) / n_total
-                err_bat = aligned_error_mm(res, seqs)
-                for mode, ms, err in (("sequential", seq_ms, err_seq), (f"batch {args.sequences}", bat_ms, err_bat)):
-                    best[n_thr, dt, jac, mode] = ms
+                bat = (1e3 * (time.process_time() - c0) / n_total, 1e3 * (time.perf_counter() - t0) / n_total)
+                err_bat, e_bat = aligned_error_mm(res, seqs), float(np.mean([r.energy.mean() for r in res]))
+                rows = (("sequential", seq, err_seq, e_seq), (f"batch {args.sequences}", bat, err_bat, e_bat))
+                for mode, (cpu, wall), err, en in rows:
+                    best[n_thr, dt, jac, mode] = cpu
                     print(
-                        f"{n_thr:>7} | {dt:>7} | {jac:>8} | {mode:>10} | {ms:>8.1f} | {err:>10.1f} | "
-                        f"{'met' if ms <= 20 else 'missed'}"
+                        f"{n_thr:>7} | {dt:>7} | {jac:>16} | {mode:>10} | {cpu:>9.1f} | {wall:>10.1f} | {err:>10.1f} | "
+                        f"{en:>8.4f} | {'met' if cpu <= 20 else 'missed'}"
                     )
     torch.set_num_threads(args.threads[0])
     cfg = F.FitterConfig()
@@ -158,12 +165,12 @@ def main() -> None:
 
         pattern = tr64.sparsity(cfg64, prev, boundary, overlap)
 
-        def ours(fn=fn, prev=prev, pattern=pattern):
+        def ours(fn=fn, prev=prev, pattern=pattern, jac=args.scipy_jacobian):
             return solve(
                 fn,
                 prev,
                 iterations=10,
-                jacobian="forward",
+                jacobian=jac,
                 jac_sparsity=pattern,
                 mode="levenberg",
                 damping=1.0,
@@ -172,9 +179,9 @@ def main() -> None:
             )
 
         ours()
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         r = ours()
-        t_ours = time.perf_counter() - t0
+        t_ours = time.process_time() - t0
         e_ours = 2.0 * float(r.cost[0])
         t_reach, e_scipy, t_total, nfev = scipy_time_to_energy(fn, prev[0].numpy(), e_ours)
         ratios.append(t_reach / t_ours)

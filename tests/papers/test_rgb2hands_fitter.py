@@ -183,3 +183,32 @@ def test_track_batch_over_a_frame_set_and_config_from_a_spec(model):
     assert res.keypoints3d.shape == (n, 2, 21, 3) and not res.missed.any()
     alone = F.track_sequence({k: v[:2] for k, v in a0.items()}, cam.K, cfg, model)
     np.testing.assert_allclose(res.keypoints3d[[2, 0]], alone.keypoints3d, atol=2e-4)
+
+
+def test_central64_jacobian_matches_forward_mode_and_tracks_like_it():
+    from hands.fitting.lm import _jacobian_forward
+
+    model = TwoHandModel(dtype=torch.float32)
+    cam, mo, arr, truth = _sequence(model, 0, 2, regime="rgb2hands")
+    cfg = F.FitterConfig(jacobian="central64-sparse")
+    tr = F.Tracker(model, cfg)
+    obs = E.prepare_observations(*[arr[k] for k in F_NAMES], tr.features, tr.alpha, dtype=torch.float32)
+    g = torch.Generator().manual_seed(1)
+    x = np.concatenate([np.broadcast_to(mo.betas, (2, 2, 10)), mo.pose[:2], mo.global_orient[:2], mo.transl[:2]], -1)
+    x = torch.as_tensor(x.reshape(2, -1), dtype=torch.float32)
+    x = x + 0.05 * torch.randn(2, 2 * E.N_HAND, generator=g)
+    boundary, overlap = tr._selections(x, obs, cam.K, cfg)
+    k_t = torch.as_tensor(cam.K, dtype=torch.float32)
+    pattern = tr.sparsity(cfg, x.flip(0), boundary, overlap)
+    jac = tr.central64_jacobian(obs, k_t, cfg, x.flip(0), boundary, overlap, pattern)(x)
+    assert jac.dtype == torch.float32
+    twin = tr._twin64()
+    b64 = (boundary[0], boundary[1].double(), boundary[2])
+    o64 = (overlap[0], overlap[1], overlap[2].double())
+    fn64 = twin.residual_fn(obs.to(torch.float64), k_t.double(), cfg, x.flip(0).double(), b64, o64)
+    ref = _jacobian_forward(fn64, x.double(), torch.arange(2 * E.N_HAND), None)
+    assert float((jac.double() - ref).abs().max()) <= 1e-5 * float(ref.abs().max())
+    fwd = F.track_sequence(arr, cam.K, F.FitterConfig(), model, init=truth)
+    cen = F.track_sequence(arr, cam.K, cfg, model, init=truth)
+    np.testing.assert_allclose(cen.energy, fwd.energy, rtol=1e-3)
+    np.testing.assert_allclose(cen.keypoints3d, fwd.keypoints3d, atol=1e-4)

@@ -308,6 +308,13 @@ class Observations:
     def __len__(self) -> int:
         return int(self.seg.shape[0])
 
+    def to(self, dtype: torch.dtype) -> Observations:
+        """The same observations with the floating-point fields in ``dtype`` (int/bool fields unchanged)."""
+        names = ("seg", "psi_uv", "psi_valid", "q_intra", "sdf", "key_uv", "key_valid", "d_hand", "q_inter", "alpha")
+        out = {n: getattr(self, n) for n in names}
+        out = {n: v.to(dtype) if v.is_floating_point() else v for n, v in out.items()}
+        return Observations(**out, width=self.width, height=self.height)
+
     def take(self, index) -> Observations:
         """The frames at ``index`` (int, slice or index tensor) as a new :class:`Observations`."""
         names = ("seg", "psi_uv", "psi_valid", "q_intra", "sdf", "key_uv", "key_valid", "d_hand", "q_inter", "alpha")

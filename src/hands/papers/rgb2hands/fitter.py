@@ -307,6 +307,55 @@ class Tracker:
 
         return fn
 
+    def central64_jacobian(
+        self,
+        obs: Observations,
+        K: Tensor,
+        cfg: FitterConfig,
+        prev: Tensor | None = None,
+        boundary: tuple[Tensor, Tensor, Tensor] | None = None,
+        overlap: tuple[Tensor, Tensor, Tensor] | None = None,
+        pattern: Tensor | None = None,
+        symmetric: bool = True,
+    ):
+        """``x (B, 122) -> J (B, R, 122)`` of :meth:`residual_fn` (same arguments) by central differences in
+        float64 (a float64 twin of the model and the observations; step ``6.1e-6 max(1, |x_p|)``, relative error
+        ~1e-10, i.e. exact at float32 precision), one pair of points per colour of ``pattern (R, 122)`` (the
+        structural sparsity, :meth:`sparsity`; ``None`` = one pair per column), all in one ``vmap`` ed call. The
+        perturbed points are plain forward passes (no ``torch.func.jvp``), which are several times cheaper than
+        forward-mode tangents for this dispatch-bound residual; float64 removes the float32 cancellation."""
+        from hands.fitting.lm import _jacobian_central, color_columns
+
+        f64 = torch.float64
+        twin = self._twin64()
+        cast = None if boundary is None else (boundary[0], boundary[1].to(f64), boundary[2])
+        ov = None if overlap is None else (overlap[0], overlap[1], overlap[2].to(f64))
+        fn64 = twin.residual_fn(
+            obs.to(f64), K.to(f64), cfg, None if prev is None else prev.to(f64), cast, ov, symmetric=symmetric
+        )
+        colors = None if pattern is None else torch.tensor(color_columns(pattern), dtype=torch.long)
+        cols = torch.arange(2 * N_HAND)
+        step = torch.finfo(f64).eps ** (1.0 / 3.0)
+
+        def jac(x: Tensor) -> Tensor:
+            return _jacobian_central(fn64, x.to(f64), cols, step, None, pattern, colors).to(x.dtype)
+
+        return jac
+
+    def _twin64(self) -> Tracker:
+        """A float64 copy of this tracker (same fit vertices), made once."""
+        if self.dtype == torch.float64:
+            return self
+        if getattr(self, "_twin", None) is None:
+            twin = copy.copy(self)
+            twin.model = copy.deepcopy(self.model).to(torch.float64)
+            twin.dtype = torch.float64
+            twin.poser = StackedPoser(twin.model, self.vidx)
+            twin.pose_mean = self.pose_mean.to(torch.float64)
+            twin._twin = None
+            self._twin = twin
+        return self._twin
+
     def _dependencies(self) -> tuple[Tensor, Tensor, Tensor]:
         """Structural dependencies on one hand's 61 parameters: of each fit vertex ``(Vf, 61)``, each keypoint
         ``(21, 61)`` and each collision sphere ``(S, 61)`` (shape, global rotation and translation always; an
@@ -444,13 +493,16 @@ class Tracker:
         for n_it in its:
             boundary, overlap = self._selections(x, obs, K, cfg)
             fn = self.residual_fn(obs, k_t, cfg, prev, boundary, overlap)
-            pattern = self.sparsity(cfg, prev, boundary, overlap) if cfg.jacobian == "forward-sparse" else None
+            pattern = self.sparsity(cfg, prev, boundary, overlap) if cfg.jacobian.endswith("-sparse") else None
+            jac = cfg.jacobian.removesuffix("-sparse")
+            if jac == "central64":
+                jac = self.central64_jacobian(obs, k_t, cfg, prev, boundary, overlap, pattern)
             res = solve(
                 fn,
                 x,
                 jac_sparsity=pattern,
                 iterations=n_it,
-                jacobian="forward" if cfg.jacobian == "forward-sparse" else cfg.jacobian,
+                jacobian=jac,
                 mode=cfg.lm_mode,
                 damping=cfg.weights.mu,
                 ftol=0.0,
@@ -524,8 +576,8 @@ class Tracker:
             fn,
             xflat,
             iterations=self.config.init_iterations,
-            jacobian="forward" if self.config.jacobian == "forward-sparse" else self.config.jacobian,
-            jac_sparsity=self.sparsity(init_cfg, symmetric=False) if self.config.jacobian == "forward-sparse" else None,
+            jacobian=self.config.jacobian.removesuffix("-sparse"),
+            jac_sparsity=self.sparsity(init_cfg, symmetric=False) if self.config.jacobian.endswith("-sparse") else None,
             mode=self.config.lm_mode,
             damping=self.config.weights.mu,
             ftol=0.0,
