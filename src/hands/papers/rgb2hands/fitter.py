@@ -25,12 +25,15 @@ the other hand's depth, else 0.5 m); the global rotation is the best of the 24 r
 hand's own dense + keypoint cost after ``init_iterations`` LM iterations of those terms from every candidate, all
 candidates in one batch). No temporal term on the first frame.
 
-Speed (``benchmarks/bench_rgb2hands_fit.py``, 64 px, 4 sequences x 4 frames, float32, on the shared 2-core machine
-at load 4-5, niced, so rows of one run are not comparable to each other): 150-250 ms per frame at best (central or
-forward Jacobian, batched over the sequences, 1-2 threads), 0.25-1.6 s sequential; one LM segment is 2-4x faster
-than ``scipy.optimize.least_squares`` reaching the same energy. The targets (20 ms, 10x) are NOT met: the Jacobian
-of both hands' 200 fit vertices dominates. The coloured forward Jacobian (``"forward-sparse"``, 67 tangents instead
-of 122, exact) measured 1.5x faster than ``"forward"`` in isolation.
+Speed (``benchmarks/bench_rgb2hands_fit.py``, 64 px, 4 sequences x 3 frames, float32, process CPU time, on the
+shared 2-core machine at load 3.6-4.7, niced): 1 thread, ``"forward-sparse"`` (default) 174-198 ms/frame batched
+over the 4 sequences, 350-400 ms sequential; ``"central64-sparse"`` 195-210 ms sequential, 240-260 ms batched
+(same energies and 3-D errors). 2 threads were 10x slower under that load (thread contention). One LM segment in
+float64 with the coloured central Jacobian is 7x faster than ``scipy.optimize.least_squares`` reaching the same
+energy (3.8x with forward mode). The targets (20 ms, 10x) are NOT met: the Jacobian of both hands' 200 fit vertices
+dominates; ``torch.func.jvp`` of every op with a broadcast/scalar operand goes through Python reference
+decompositions in torch 2.13 (~0.35 ms each), which is why plain forward passes (central differences) win at B = 1.
+An analytic LBS Jacobian is the remaining route.
 """
 
 from __future__ import annotations
@@ -106,7 +109,9 @@ class FitterConfig:
             adapted) or ``"marquardt"``.
         jacobian: :func:`hands.fitting.solve`'s ``jacobian`` (``"forward"``: torch.func forward mode), or
             ``"forward-sparse"``: forward mode with one tangent per colour of the structural pattern
-            (:meth:`Tracker.sparsity`; exact, fewer tangents).
+            (:meth:`Tracker.sparsity`; exact, fewer tangents; any torch Jacobian takes the ``-sparse`` suffix), or
+            ``"central64-sparse"``: coloured central differences on a float64 twin (:meth:`Tracker.central64_jacobian`,
+            exact at float32 precision, faster for small batches).
         dtype: ``"float32"`` or ``"float64"``.
     """
 
