@@ -208,7 +208,7 @@ def test_central64_jacobian_matches_forward_mode_and_tracks_like_it():
     fn64 = twin.residual_fn(obs.to(torch.float64), k_t.double(), cfg, x.flip(0).double(), b64, o64)
     ref = _jacobian_forward(fn64, x.double(), torch.arange(2 * E.N_HAND), None)
     assert float((jac.double() - ref).abs().max()) <= 1e-5 * float(ref.abs().max())
-    fwd = F.track_sequence(arr, cam.K, F.FitterConfig(), model, init=truth)
+    fwd = F.track_sequence(arr, cam.K, F.FitterConfig(jacobian="forward-sparse"), model, init=truth)
     cen = F.track_sequence(arr, cam.K, cfg, model, init=truth)
     np.testing.assert_allclose(cen.energy, fwd.energy, rtol=1e-3)
     np.testing.assert_allclose(cen.keypoints3d, fwd.keypoints3d, atol=1e-4)

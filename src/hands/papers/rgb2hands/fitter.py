@@ -26,7 +26,7 @@ hand's own dense + keypoint cost after ``init_iterations`` LM iterations of thos
 candidates in one batch). No temporal term on the first frame.
 
 Speed (``benchmarks/bench_rgb2hands_fit.py``, 64 px, 4 sequences x 3 frames, float32, process CPU time, on the
-shared 2-core machine at load 3.6-4.7, niced): 1 thread, ``"forward-sparse"`` (default) 174-198 ms/frame batched
+shared 2-core machine at load 3.6-4.7, niced): 1 thread, ``"forward-sparse"`` 174-198 ms/frame batched
 over the 4 sequences, 350-400 ms sequential; ``"central64-sparse"`` 195-210 ms sequential, 240-260 ms batched
 (same energies and 3-D errors). 2 threads were 10x slower under that load (thread contention). One LM segment in
 float64 with the coloured central Jacobian is 7x faster than ``scipy.optimize.least_squares`` reaching the same
@@ -111,7 +111,8 @@ class FitterConfig:
             ``"forward-sparse"``: forward mode with one tangent per colour of the structural pattern
             (:meth:`Tracker.sparsity`; exact, fewer tangents; any torch Jacobian takes the ``-sparse`` suffix), or
             ``"central64-sparse"``: coloured central differences on a float64 twin (:meth:`Tracker.central64_jacobian`,
-            exact at float32 precision, faster for small batches).
+            exact at float32 precision, faster for small batches), or ``"auto-sparse"`` (default): central64 for
+            batches of <= 2 problems, forward otherwise.
         dtype: ``"float32"`` or ``"float64"``.
     """
 
@@ -136,7 +137,7 @@ class FitterConfig:
     psi_subpixel: bool = True
     init_iterations: int = 5
     lm_mode: str = "levenberg"
-    jacobian: str = "forward-sparse"
+    jacobian: str = "auto-sparse"
     dtype: str = "float32"
 
     def __post_init__(self) -> None:
@@ -311,6 +312,16 @@ class Tracker:
             return torch.cat(parts, 1)
 
         return fn
+
+    @staticmethod
+    def _jacobian_mode(cfg: FitterConfig, b: int, batch_only: bool = False) -> str:
+        """The Jacobian of ``cfg`` for a batch of ``b`` problems: ``"auto"`` = ``"central64"`` for ``b <= 2``
+        (dispatch-bound, central differences win), else ``"forward"`` (measured crossover, fitter docstring);
+        ``"central64"`` becomes ``"forward"`` with ``batch_only`` (the first-frame candidate batch)."""
+        jac = cfg.jacobian.removesuffix("-sparse")
+        if jac == "auto":
+            jac = "central64" if b <= 2 else "forward"
+        return "forward" if batch_only and jac == "central64" else jac
 
     def central64_jacobian(
         self,
@@ -499,7 +510,7 @@ class Tracker:
             boundary, overlap = self._selections(x, obs, K, cfg)
             fn = self.residual_fn(obs, k_t, cfg, prev, boundary, overlap)
             pattern = self.sparsity(cfg, prev, boundary, overlap) if cfg.jacobian.endswith("-sparse") else None
-            jac = cfg.jacobian.removesuffix("-sparse")
+            jac = self._jacobian_mode(cfg, len(obs))
             if jac == "central64":
                 jac = self.central64_jacobian(obs, k_t, cfg, prev, boundary, overlap, pattern)
             res = solve(
@@ -581,7 +592,7 @@ class Tracker:
             fn,
             xflat,
             iterations=self.config.init_iterations,
-            jacobian=self.config.jacobian.removesuffix("-sparse"),
+            jacobian=self._jacobian_mode(self.config, b * c, batch_only=True),
             jac_sparsity=self.sparsity(init_cfg, symmetric=False) if self.config.jacobian.endswith("-sparse") else None,
             mode=self.config.lm_mode,
             damping=self.config.weights.mu,
