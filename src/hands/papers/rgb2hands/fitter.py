@@ -25,12 +25,15 @@ the other hand's depth, else 0.5 m); the global rotation is the best of the 24 r
 hand's own dense + keypoint cost after ``init_iterations`` LM iterations of those terms from every candidate, all
 candidates in one batch). No temporal term on the first frame.
 
-Speed (``benchmarks/bench_rgb2hands_fit.py``, 64 px, 4 sequences x 4 frames, float32, on the shared 2-core machine
-at load 4-5, niced, so rows of one run are not comparable to each other): 150-250 ms per frame at best (central or
-forward Jacobian, batched over the sequences, 1-2 threads), 0.25-1.6 s sequential; one LM segment is 2-4x faster
-than ``scipy.optimize.least_squares`` reaching the same energy. The targets (20 ms, 10x) are NOT met: the Jacobian
-of both hands' 200 fit vertices dominates. The coloured forward Jacobian (``"forward-sparse"``, 67 tangents instead
-of 122, exact) measured 1.5x faster than ``"forward"`` in isolation.
+Speed (``benchmarks/bench_rgb2hands_fit.py``, 64 px, 4 sequences x 3 frames, float32, process CPU time, on the
+shared 2-core machine at load 3.6-4.7, niced): 1 thread, ``"forward-sparse"`` 174-198 ms/frame batched
+over the 4 sequences, 350-400 ms sequential; ``"central64-sparse"`` 195-210 ms sequential, 240-260 ms batched
+(same energies and 3-D errors). 2 threads were 10x slower under that load (thread contention). One LM segment in
+float64 with the coloured central Jacobian is 7x faster than ``scipy.optimize.least_squares`` reaching the same
+energy (3.8x with forward mode). The targets (20 ms, 10x) are NOT met: the Jacobian of both hands' 200 fit vertices
+dominates; ``torch.func.jvp`` of every op with a broadcast/scalar operand goes through Python reference
+decompositions in torch 2.13 (~0.35 ms each), which is why plain forward passes (central differences) win at B = 1.
+An analytic LBS Jacobian is the remaining route.
 """
 
 from __future__ import annotations
@@ -106,7 +109,10 @@ class FitterConfig:
             adapted) or ``"marquardt"``.
         jacobian: :func:`hands.fitting.solve`'s ``jacobian`` (``"forward"``: torch.func forward mode), or
             ``"forward-sparse"``: forward mode with one tangent per colour of the structural pattern
-            (:meth:`Tracker.sparsity`; exact, fewer tangents).
+            (:meth:`Tracker.sparsity`; exact, fewer tangents; any torch Jacobian takes the ``-sparse`` suffix), or
+            ``"central64-sparse"``: coloured central differences on a float64 twin (:meth:`Tracker.central64_jacobian`,
+            exact at float32 precision, faster for small batches), or ``"auto-sparse"`` (default): central64 for
+            batches of <= 2 problems, forward otherwise.
         dtype: ``"float32"`` or ``"float64"``.
     """
 
@@ -131,7 +137,7 @@ class FitterConfig:
     psi_subpixel: bool = True
     init_iterations: int = 5
     lm_mode: str = "levenberg"
-    jacobian: str = "forward-sparse"
+    jacobian: str = "auto-sparse"
     dtype: str = "float32"
 
     def __post_init__(self) -> None:
@@ -307,6 +313,65 @@ class Tracker:
 
         return fn
 
+    @staticmethod
+    def _jacobian_mode(cfg: FitterConfig, b: int, batch_only: bool = False) -> str:
+        """The Jacobian of ``cfg`` for a batch of ``b`` problems: ``"auto"`` = ``"central64"`` for ``b <= 2``
+        (dispatch-bound, central differences win), else ``"forward"`` (measured crossover, fitter docstring);
+        ``"central64"`` becomes ``"forward"`` with ``batch_only`` (the first-frame candidate batch)."""
+        jac = cfg.jacobian.removesuffix("-sparse")
+        if jac == "auto":
+            jac = "central64" if b <= 2 else "forward"
+        return "forward" if batch_only and jac == "central64" else jac
+
+    def central64_jacobian(
+        self,
+        obs: Observations,
+        K: Tensor,
+        cfg: FitterConfig,
+        prev: Tensor | None = None,
+        boundary: tuple[Tensor, Tensor, Tensor] | None = None,
+        overlap: tuple[Tensor, Tensor, Tensor] | None = None,
+        pattern: Tensor | None = None,
+        symmetric: bool = True,
+    ):
+        """``x (B, 122) -> J (B, R, 122)`` of :meth:`residual_fn` (same arguments) by central differences in
+        float64 (a float64 twin of the model and the observations; step ``6.1e-6 max(1, |x_p|)``, relative error
+        ~1e-10, i.e. exact at float32 precision), one pair of points per colour of ``pattern (R, 122)`` (the
+        structural sparsity, :meth:`sparsity`; ``None`` = one pair per column), all in one ``vmap`` ed call. The
+        perturbed points are plain forward passes (no ``torch.func.jvp``), which are several times cheaper than
+        forward-mode tangents for this dispatch-bound residual; float64 removes the float32 cancellation."""
+        from hands.fitting.lm import _jacobian_central, color_columns
+
+        f64 = torch.float64
+        twin = self._twin64()
+        cast = None if boundary is None else (boundary[0], boundary[1].to(f64), boundary[2])
+        ov = None if overlap is None else (overlap[0], overlap[1], overlap[2].to(f64))
+        fn64 = twin.residual_fn(
+            obs.to(f64), K.to(f64), cfg, None if prev is None else prev.to(f64), cast, ov, symmetric=symmetric
+        )
+        colors = None if pattern is None else torch.tensor(color_columns(pattern), dtype=torch.long)
+        cols = torch.arange(2 * N_HAND)
+        step = torch.finfo(f64).eps ** (1.0 / 3.0)
+
+        def jac(x: Tensor) -> Tensor:
+            return _jacobian_central(fn64, x.to(f64), cols, step, None, pattern, colors).to(x.dtype)
+
+        return jac
+
+    def _twin64(self) -> Tracker:
+        """A float64 copy of this tracker (same fit vertices), made once."""
+        if self.dtype == torch.float64:
+            return self
+        if getattr(self, "_twin", None) is None:
+            twin = copy.copy(self)
+            twin.model = copy.deepcopy(self.model).to(torch.float64)
+            twin.dtype = torch.float64
+            twin.poser = StackedPoser(twin.model, self.vidx)
+            twin.pose_mean = self.pose_mean.to(torch.float64)
+            twin._twin = None
+            self._twin = twin
+        return self._twin
+
     def _dependencies(self) -> tuple[Tensor, Tensor, Tensor]:
         """Structural dependencies on one hand's 61 parameters: of each fit vertex ``(Vf, 61)``, each keypoint
         ``(21, 61)`` and each collision sphere ``(S, 61)`` (shape, global rotation and translation always; an
@@ -444,13 +509,16 @@ class Tracker:
         for n_it in its:
             boundary, overlap = self._selections(x, obs, K, cfg)
             fn = self.residual_fn(obs, k_t, cfg, prev, boundary, overlap)
-            pattern = self.sparsity(cfg, prev, boundary, overlap) if cfg.jacobian == "forward-sparse" else None
+            pattern = self.sparsity(cfg, prev, boundary, overlap) if cfg.jacobian.endswith("-sparse") else None
+            jac = self._jacobian_mode(cfg, len(obs))
+            if jac == "central64":
+                jac = self.central64_jacobian(obs, k_t, cfg, prev, boundary, overlap, pattern)
             res = solve(
                 fn,
                 x,
                 jac_sparsity=pattern,
                 iterations=n_it,
-                jacobian="forward" if cfg.jacobian == "forward-sparse" else cfg.jacobian,
+                jacobian=jac,
                 mode=cfg.lm_mode,
                 damping=cfg.weights.mu,
                 ftol=0.0,
@@ -524,8 +592,8 @@ class Tracker:
             fn,
             xflat,
             iterations=self.config.init_iterations,
-            jacobian="forward" if self.config.jacobian == "forward-sparse" else self.config.jacobian,
-            jac_sparsity=self.sparsity(init_cfg, symmetric=False) if self.config.jacobian == "forward-sparse" else None,
+            jacobian=self._jacobian_mode(self.config, b * c, batch_only=True),
+            jac_sparsity=self.sparsity(init_cfg, symmetric=False) if self.config.jacobian.endswith("-sparse") else None,
             mode=self.config.lm_mode,
             damping=self.config.weights.mu,
             ftol=0.0,
