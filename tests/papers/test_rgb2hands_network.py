@@ -24,6 +24,7 @@ from hands.papers.rgb2hands.module import (
     frame_heatmaps,
     load_predictor,
     loss_terms,
+    resolve_config,
     train_network,
 )
 from hands.papers.rgb2hands.network import SEG_PRIOR, RGB2HandsNet, UNet, render_heatmaps
@@ -263,6 +264,22 @@ def test_losses_vanish_at_a_perfect_prediction_and_skip_masked_pixels(frames):
     # the heatmap term covers every pixel; the segmentation term every pixel too
     out["heat"][:, :, 0, 0] += 1.0
     assert float(loss_terms(out, b)["heat"]) == pytest.approx(1.0 / (PX * PX), rel=1e-3)
+
+
+def test_seg_hand_weight_is_the_weighted_mean_of_the_pixel_cross_entropies(frames):
+    b = TrainBatches({"s": frames}, batch_size=2, seed=0).batch(0)
+    logits = torch.randn(2, 3, PX, PX, generator=torch.Generator().manual_seed(0))
+    out = {**_perfect(b), "seg_logits": logits}
+    ce = torch.nn.functional.cross_entropy(logits, b["seg"], reduction="none")  # (B, H, W)
+    hand = (b["seg"] > 0).float()
+    assert bool(hand.any()) and bool((hand == 0).any())
+    assert float(loss_terms(out, b)["seg"]) == pytest.approx(float(ce.mean()), rel=1e-5)
+    w = 1.0 + 3.0 * hand
+    want = float((w * ce).sum() / w.sum())
+    assert float(loss_terms(out, b, seg_hand_weight=4.0)["seg"]) == pytest.approx(want, rel=1e-5)
+    assert want != pytest.approx(float(ce.mean()), rel=1e-3)
+    with pytest.raises(ValueError, match="seg_hand_weight"):
+        resolve_config({"model": {"seg_hand_weight": 0}})
 
 
 # ---------------------------------------------------------------------------------------------- training

@@ -14,6 +14,10 @@ Config (a row config; missing keys take :data:`DEFAULTS`):
   0.25; ``L_dense`` 0.12-0.13 (features in ``[0, 1]``); ``L_heat`` 1.2e-3 (the heatmaps are mostly 0: ``~ pi
   sigma^2 / (H W)`` per channel, and ``sigma`` grows with the image); ``L_intra`` 0.14 palm lengths^2;
   ``L_inter`` 0.87 (0.03-2.1 for single motions: it depends on how far apart in depth the two hands are).
+* ``model.seg_hand_weight`` (1.0): cross-entropy weight of the two hand classes relative to the background
+  (``torch.nn.functional.cross_entropy(weight=(1, w, w))``). The hands cover only ~6 % of the pixels at the
+  default camera, so plain CE is dominated by the background and a short training run segments too few hand
+  pixels; a weight > 1 counters this class imbalance (measured with ``benchmarks/probe_rgb2hands_net.py``).
 * ``train.steps`` (2000), ``train.batch_size`` (8), ``train.lr`` (1e-3, Adam with beta1 = 0.9, beta2 = 0.999,
   5.4.2), ``train.warmup_steps`` (100), ``train.schedule`` (``"cosine"``: linear warm-up then half-cosine decay
   to 0 at ``train.steps``, :func:`hands.papers.modelloss.module.lr_factor`; or ``"constant"``),
@@ -22,7 +26,8 @@ Config (a row config; missing keys take :data:`DEFAULTS`):
   by key, a set of ``train_sets`` that ``mix`` does not name has weight 0), ``train.augment`` (True),
   ``train.augmentation`` (``{}``: overrides of :data:`hands.papers.rgb2hands.batches.DEFAULT_AUGMENTATION`).
 
-Losses (5.4.2; per batch, :func:`loss_terms`): ``seg`` = softmax cross-entropy over all pixels; ``dense`` = mean
+Losses (5.4.2; per batch, :func:`loss_terms`): ``seg`` = softmax cross-entropy over all pixels (class-weighted
+by ``model.seg_hand_weight``: the weighted mean of PyTorch, ``sum_p w_p CE_p / sum_p w_p``); ``dense`` = mean
 over the pixels of a hand in the ground-truth segmentation with ``label_mask`` of the squared L2 distance of the
 3 features; ``heat`` = mean square error over all pixels and the 12 channels; ``intra`` / ``inter`` = mean
 squared error over the hand pixels with ``label_mask``. Logged as ``train/l_<term>`` and ``train/loss``.
@@ -61,7 +66,15 @@ __all__ = [
 #: loss terms in logging order
 TERMS = ("seg", "dense", "heat", "intra", "inter")
 DEFAULTS: dict[str, dict[str, Any]] = {
-    "model": {"width": 8, "w_seg": 1.0, "w_dense": 2.0, "w_heat": 250.0, "w_intra": 2.0, "w_inter": 0.5},
+    "model": {
+        "width": 8,
+        "w_seg": 1.0,
+        "w_dense": 2.0,
+        "w_heat": 250.0,
+        "w_intra": 2.0,
+        "w_inter": 0.5,
+        "seg_hand_weight": 1.0,
+    },
     "train": {
         "steps": 2000,
         "batch_size": 8,
@@ -170,6 +183,8 @@ def resolve_config(config: dict[str, Any]) -> dict[str, dict[str, Any]]:
     for k in TERMS:
         if not float(m[f"w_{k}"]) >= 0:
             raise ValueError(f"model.w_{k} must be >= 0, got {m[f'w_{k}']}")
+    if not float(m["seg_hand_weight"]) > 0:
+        raise ValueError(f"model.seg_hand_weight must be > 0, got {m['seg_hand_weight']}")
     if t["schedule"] not in SCHEDULES:
         raise ValueError(f"train.schedule must be one of {SCHEDULES}, got {t['schedule']!r}")
     if int(t["steps"]) < 1:
@@ -177,21 +192,26 @@ def resolve_config(config: dict[str, Any]) -> dict[str, dict[str, Any]]:
     return out
 
 
-def loss_terms(out: dict[str, Tensor], batch: dict[str, Tensor]) -> dict[str, Tensor]:
+def loss_terms(out: dict[str, Tensor], batch: dict[str, Tensor], seg_hand_weight: float = 1.0) -> dict[str, Tensor]:
     """The unweighted loss terms of 5.4.2 (module docstring) on one batch.
 
     Args:
         out: :meth:`RGB2HandsNet.forward` outputs (``seg_logits``, ``dense``, ``heat``, ``intra``, ``inter``).
         batch: a :mod:`~hands.papers.rgb2hands.batches` batch (``seg``, ``dense``, ``heat``, ``intra``,
             ``inter``, ``mask``).
+        seg_hand_weight: cross-entropy weight of the two hand classes relative to the background (1: plain CE).
 
     Returns:
         dict ``term -> scalar`` for every name of :data:`TERMS`.
     """
     hand = ((batch["seg"] > 0) & batch["mask"].bool()).to(out["dense"].dtype)  # (B, H, W)
     n = hand.sum().clamp_min(1.0)
+    cw = None
+    if seg_hand_weight != 1.0:
+        cw = torch.tensor([1.0, seg_hand_weight, seg_hand_weight], dtype=out["seg_logits"].dtype)
+        cw = cw.to(out["seg_logits"].device)
     return {
-        "seg": torch.nn.functional.cross_entropy(out["seg_logits"], batch["seg"].long()),
+        "seg": torch.nn.functional.cross_entropy(out["seg_logits"], batch["seg"].long(), weight=cw),
         "dense": (((out["dense"] - batch["dense"]) ** 2).sum(1) * hand).sum() / n,
         "heat": ((out["heat"] - batch["heat"]) ** 2).mean(),
         "intra": (((out["intra"] - batch["intra"]) ** 2) * hand).sum() / n,
@@ -220,6 +240,7 @@ class RGB2HandsModule(L.LightningModule):
         m, t = self.config["model"], self.config["train"]
         self.net = RGB2HandsNet(int(m["width"]))
         self.weights = {k: float(m[f"w_{k}"]) for k in TERMS}
+        self.seg_hand_weight = float(m["seg_hand_weight"])
         self.lr = float(t["lr"])
         self.steps, self.warmup, self.schedule = int(t["steps"]), int(t["warmup_steps"]), str(t["schedule"])
 
@@ -237,7 +258,7 @@ class RGB2HandsModule(L.LightningModule):
         Raises:
             FloatingPointError: if the total loss is not finite (names the terms' values).
         """
-        terms = loss_terms(self(batch["rgb"]), batch)
+        terms = loss_terms(self(batch["rgb"]), batch, self.seg_hand_weight)
         loss = self.total_loss(terms)
         if not torch.isfinite(loss):
             values = ", ".join(f"l_{k}={v.item():.4g}" for k, v in terms.items())

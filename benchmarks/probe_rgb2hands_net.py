@@ -1,0 +1,74 @@
+"""Probe the chapter-5 network: train on small make_sets data, measure on the two test sets (run on demand).
+
+Usage: ``PYTHONPATH=src OMP_NUM_THREADS=1 nice -n 19 python benchmarks/probe_rgb2hands_net.py PX STEPS WIDTH [LR]
+[JSON]`` where JSON is a dict merged into the row config (sections ``data``, ``model``, ``train``). Prints the
+process CPU seconds of training and, per test set: IoU of seg class 1 (left) / 2 (right), hand-vs-background IoU,
+keypoint error (heatmap argmax vs ``keypoints2d`` of ``FIT_KP``, px), dense feature error (mean L2 on the
+ground-truth hand pixels, feature units), intra / inter mean absolute error on labelled hand pixels (palm lengths),
+and the same errors of a constant prediction (dense 0.5, depths 0) as the baseline measured in the same run.
+"""
+
+import json
+import sys
+import time
+
+import lightning as L
+import numpy as np
+import torch
+
+from hands.papers.rgb2hands.frames import FIT_KP
+from hands.papers.rgb2hands.module import train_network
+from hands.papers.rgb2hands.synthetic import make_sets
+
+torch.set_num_threads(1)
+px, steps, width = int(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3])
+lr = float(sys.argv[4]) if len(sys.argv) > 4 else 1e-3
+extra = json.loads(sys.argv[5]) if len(sys.argv) > 5 else {}
+data = {
+    "image_px": px,
+    "n_train_sequences": 16,
+    "train_frames": 40,
+    "n_test_sequences": 2,
+    "test_frames": 40,
+    "seed": 0,
+}
+data.update(extra.get("data", {}))
+t = time.time()
+s = make_sets(data, "builtin", "/tmp/h5cache", 0)
+print("data", round(time.time() - t, 1), "s wall", flush=True)
+cfg = {
+    "data": data,
+    "model": {"width": width, **extra.get("model", {})},
+    "train": {"steps": steps, "batch_size": 8, "lr": lr, "warmup_steps": 50, **extra.get("train", {})},
+}
+print("config", json.dumps(cfg), flush=True)
+tr = L.Trainer(
+    max_steps=steps, logger=False, enable_checkpointing=False, enable_progress_bar=False, enable_model_summary=False
+)
+c0 = time.process_time()
+pred = train_network(cfg, {"train_synthetic": s["train_synthetic"], "train_reallike": s["train_reallike"]}, tr)
+print("train", round(time.process_time() - c0, 1), "s CPU", flush=True)
+for name in ("test_tzionas", "test_rgb2hands"):
+    f = s[name]
+    out = pred(f.rgb)
+    seg = out.seg_prob.argmax(1)
+    ious = [((seg == c) & (f.seg == c)).sum() / max(((seg == c) | (f.seg == c)).sum(), 1) for c in (1, 2)]
+    hand_iou = ((seg > 0) & (f.seg > 0)).sum() / ((seg > 0) | (f.seg > 0)).sum()
+    n = len(f)
+    am = out.heat.reshape(n, 12, -1).argmax(-1)
+    uv = np.stack([am % px, am // px], -1)
+    gt = f.keypoints2d[:, :, list(FIT_KP)].reshape(n, 12, 2)
+    kp = float(np.linalg.norm(uv - gt, axis=-1).mean())
+    hand = f.seg > 0
+    lab = hand & f.label_mask.astype(bool)
+    gd = np.moveaxis(f.dense, -1, 1)
+    dense = float(np.linalg.norm(out.dense - gd, axis=1)[hand].mean())
+    dense0 = float(np.linalg.norm(0.5 - gd, axis=1)[hand].mean())
+    intra = float(np.abs(out.intra - f.intra)[lab].mean())
+    inter = float(np.abs(out.inter - f.inter)[lab].mean())
+    intra0, inter0 = float(np.abs(f.intra)[lab].mean()), float(np.abs(f.inter)[lab].mean())
+    print(
+        f"{name:15s} IoU L/R {ious[0]:.3f}/{ious[1]:.3f} hand {hand_iou:.3f} kp {kp:.2f}px"
+        f" dense {dense:.3f} (const {dense0:.3f}) intra {intra:.3f} ({intra0:.3f}) inter {inter:.3f} ({inter0:.3f})",
+        flush=True,
+    )
