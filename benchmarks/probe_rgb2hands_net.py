@@ -48,8 +48,9 @@ tr = L.Trainer(
 c0 = time.process_time()
 pred = train_network(cfg, {"train_synthetic": s["train_synthetic"], "train_reallike": s["train_reallike"]}, tr)
 print("train", round(time.process_time() - c0, 1), "s CPU", flush=True)
-for name in ("test_tzionas", "test_rgb2hands"):
-    f = s[name]
+ev = {"train_synthetic[:80]": s["train_synthetic"].subset(np.arange(0, len(s["train_synthetic"]), 8))}
+ev.update({k: s[k] for k in ("test_tzionas", "test_rgb2hands")})
+for name, f in ev.items():
     out = pred(f.rgb)
     seg = out.seg_prob.argmax(1)
     ious = [((seg == c) & (f.seg == c)).sum() / max(((seg == c) | (f.seg == c)).sum(), 1) for c in (1, 2)]
@@ -68,7 +69,7 @@ for name in ("test_tzionas", "test_rgb2hands"):
     inter = float(np.abs(out.inter - f.inter)[lab].mean())
     intra0, inter0 = float(np.abs(f.intra)[lab].mean()), float(np.abs(f.inter)[lab].mean())
     print(
-        f"{name:15s} IoU L/R {ious[0]:.3f}/{ious[1]:.3f} hand {hand_iou:.3f} kp {kp:.2f}px"
+        f"{name:20s} IoU L/R {ious[0]:.3f}/{ious[1]:.3f} hand {hand_iou:.3f} kp {kp:.2f}px"
         f" dense {dense:.3f} (const {dense0:.3f}) intra {intra:.3f} ({intra0:.3f}) inter {inter:.3f} ({inter0:.3f})",
         flush=True,
     )
