@@ -345,3 +345,47 @@ def test_userdata_bad_input_is_one_line(tmp_path, syn, damage, message):
     with pytest.raises(HandsError, match=message) as info:
         userdata.load_user_frames(tmp_path)
     assert "\n" not in str(info.value) and str(seq) in str(info.value)
+
+
+def test_zoom_one_is_the_unzoomed_pipeline(tmp_path):
+    assert synthetic.scene_camera(PX) == synthetic.scene_camera(PX, 1.0) == default_camera().resized(PX, PX)
+    zoomed = synthetic.generate_synthetic(2, 3, PX, SEED, zoom=1.0)
+    # the frames as generate_synthetic made them before data.zoom: default camera, default MotionConfig
+    assets = synthetic.hand_assets()
+    cam = default_camera().resized(PX, PX)
+    parts = []
+    for i, regime in enumerate(("tzionas", "rgb2hands")):
+        motion = generate_motion(SEED * 100003 + i, MotionConfig(regime=regime, n_frames=3), cam)
+        rng = np.random.default_rng([SEED, 1, i])
+        parts.append(synthetic.render_sequence(motion, synthetic.LOOKS["synthetic"], rng, assets, i))
+    before = TwoHandFrames.concatenate(parts)
+    for field, a in before.to_arrays().items():
+        np.testing.assert_array_equal(getattr(zoomed, field), a, err_msg=field)
+    cfg = {"image_px": 32, "n_train_sequences": 1, "train_frames": 3, "n_test_sequences": 1, "test_frames": 3}
+    MEMORY.clear()
+    synthetic.make_sets(cfg, "builtin", tmp_path, seed=0)
+    synthetic.make_sets({**cfg, "zoom": 1.0}, "builtin", tmp_path, seed=0)
+    assert len(list(tmp_path.glob("*.npz"))) == 4  # zoom 1: the same cache keys as before
+    MEMORY.clear()
+    for bad in (0, -1.0, float("nan"), "big", True):
+        with pytest.raises(HandsError, match="data.zoom"):
+            synthetic.make_sets({**cfg, "zoom": bad}, "builtin", None, seed=0)
+
+
+def test_zoom_two_doubles_the_projected_hands():
+    # seed 0: the first motion draw of either regime stays in view at zoom 2 (most tzionas draws do not)
+    one = synthetic.generate_synthetic(1, 3, 64, 0, ("rgb2hands",), zoom=1.0)
+    two = synthetic.generate_synthetic(1, 3, 64, 0, ("rgb2hands",), zoom=2.0)
+    np.testing.assert_array_equal(two.keypoints3d, one.keypoints3d)  # the same motion (its first draw fits)
+    c = np.array([31.5, 31.5])
+    np.testing.assert_allclose(two.K[:, 0, 0], 2.0 * one.K[:, 0, 0])
+    np.testing.assert_array_equal(two.K[:, :2, 2], one.K[:, :2, 2])
+    np.testing.assert_allclose(two.keypoints2d - c, 2.0 * (one.keypoints2d - c), atol=1e-4)
+    box = lambda f: np.ptp(f.keypoints2d, axis=2)  # noqa: E731 (T, 2, 2) per-hand keypoint box size, px
+    np.testing.assert_allclose(box(two), 2.0 * box(one), rtol=1e-5)
+    np.testing.assert_allclose(two.heat_sigma, 2.0 * one.heat_sigma, rtol=0.05)
+    area = [(f.seg > 0).sum() for f in (one, two)]
+    assert 3.0 < area[1] / area[0] < 5.0  # ~4x the hand pixels
+    r1 = reallike.generate_reallike(1, 3, 64, 0, zoom=1.0)
+    r2 = reallike.generate_reallike(1, 3, 64, 0, zoom=2.0)
+    assert 1.6 < np.median(r2.heat_sigma / r1.heat_sigma) < 2.4  # re-placed hands, twice the size

@@ -184,6 +184,7 @@ def generate_reallike(
     hand_model: str = "builtin",
     return_truth: bool = False,
     first_sequence_id: int = 0,
+    zoom: float = 1.0,
 ) -> TwoHandFrames | tuple[TwoHandFrames, RealLikeTruth]:
     """The real-like set (module docstring): ``n_sequences x n_frames`` frames, ids from ``first_sequence_id``.
 
@@ -199,11 +200,13 @@ def generate_reallike(
         hand_model: hand model source.
         return_truth: also return the :class:`RealLikeTruth`.
         first_sequence_id: the ``sequence`` id of the first sequence.
+        zoom: focal-length factor of the colour and depth cameras
+            (:func:`hands.papers.rgb2hands.synthetic.scene_camera`; also the motions' in-view check).
 
     Returns:
         :class:`TwoHandFrames` (labels = the tracker's), and the truth if asked.
     """
-    from hands.data.motion import MotionConfig, default_camera, generate_motion
+    from hands.data.motion import generate_motion
     from hands.papers.rgb2hands import synthetic as syn
     from hands.render.raycast import render_buffers
     from hands.render.two_hands import render_two_hands
@@ -214,7 +217,7 @@ def generate_reallike(
             f"{n_sequences}, {n_frames}, {image_px}, {n_persons}"
         )
     px = int(image_px)
-    cam = default_camera().resized(px, px)
+    cam = syn.scene_camera(px, zoom)
     K = cam.K
     assets = syn.hand_assets(hand_model)
     model = assets.model
@@ -229,7 +232,7 @@ def generate_reallike(
     for i in range(int(n_sequences)):
         rng = np.random.default_rng([int(seed), 2, i])
         betas, albedo = persons[i % n_persons]
-        cfg = MotionConfig(regime="tzionas", n_frames=int(n_frames), hand_model=hand_model)
+        cfg = syn.motion_config("tzionas", int(n_frames), hand_model, zoom)
         motion = generate_motion(int(seed) * 100003 + i, cfg, cam)
         transl = _place(rng, model, betas, motion, cam)
         t_n = motion.n_frames

@@ -57,6 +57,10 @@ test_frames        10     30     80
 ``n_test_sequences x test_frames`` per test set. A frame holds ``29 H W`` bytes plus ~2 kB in memory (full:
 0.48 MB, all four sets 1.46 GB); on disk (compressed ``.npz``) ~62 kB at 128 px.
 
+``data.zoom`` (default 1.0: unchanged) multiplies the scene camera's focal length for all four sets alike
+(:func:`scene_camera`: principal point and image size kept, the hands project ``zoom`` times larger, e.g. ~11 px
+-> ~22 px across at 64 px and zoom 2); the motions' in-view check uses the zoomed camera (:func:`motion_config`).
+
 Measured (``benchmarks/bench_rgb2hands_data.py``, 40-frame sequences, one thread, CPU time of the process on the
 shared 2-core machine): the synthetic frames take 3.8 / 5.9 ms per frame at 64 / 128 px (one bare
 ``render_two_hands`` call: 1.5 / 1.8 ms), the real-like ones 10 / 19 ms including their motions; the motions
@@ -92,6 +96,7 @@ __all__ = [
     "hand_assets",
     "make_sets",
     "procedural_background",
+    "scene_camera",
 ]
 
 GENERATOR_VERSION = "rgb2hands-synthetic-1"
@@ -100,6 +105,7 @@ REALLIKE_FIRST_SEQUENCE = 10_000  # train_reallike's sequence ids start here (di
 ANNOTATE_EVERY = 5
 HEAT_SIGMA_FACTOR = 0.07  # 5.4.1: Gaussian radius = 0.07 x the crop (box) edge
 OCCLUSION_TOL_M = 0.01
+ZOOM_MAX_ATTEMPTS = 300  # motion draws allowed per sequence when data.zoom > 1 (see motion_config)
 
 DATA_DEFAULTS: dict[str, dict[str, int]] = {
     "tiny": {"image_px": 32, "n_train_sequences": 2, "train_frames": 6, "n_test_sequences": 1, "test_frames": 10},
@@ -592,6 +598,7 @@ def generate_synthetic(
     look: str | Look = "synthetic",
     hand_model: str = "builtin",
     first_sequence_id: int = 0,
+    zoom: float = 1.0,
 ) -> TwoHandFrames:
     """Synthetic sequences: sequence ``i`` has regime ``regimes[i % len(regimes)]`` and id ``first_sequence_id + i``.
 
@@ -607,11 +614,12 @@ def generate_synthetic(
         look: a :data:`LOOKS` name or a :class:`Look`.
         hand_model: hand model source.
         first_sequence_id: the ``sequence`` id of the first sequence.
+        zoom: focal-length factor of the scene camera (:func:`scene_camera`; 1 = ``default_camera()``).
 
     Returns:
         :class:`TwoHandFrames` of ``n_sequences x n_frames`` frames, sequences consecutive.
     """
-    from hands.data.motion import MotionConfig, default_camera, generate_motion
+    from hands.data.motion import generate_motion
 
     if n_sequences < 1 or n_frames < 2 or image_px < 8:
         raise ValueError(
@@ -619,15 +627,59 @@ def generate_synthetic(
             f"{n_sequences}, {n_frames}, {image_px}"
         )
     lk = LOOKS[look] if isinstance(look, str) else look
-    cam = default_camera().resized(int(image_px), int(image_px))
+    cam = scene_camera(int(image_px), zoom)
     assets = hand_assets(hand_model)
     parts = []
     for i in range(int(n_sequences)):
-        cfg = MotionConfig(regime=regimes[i % len(regimes)], n_frames=int(n_frames), hand_model=hand_model)
+        cfg = motion_config(regimes[i % len(regimes)], int(n_frames), hand_model, zoom)
         motion = generate_motion(int(seed) * 100003 + i, cfg, cam)
         rng = np.random.default_rng([int(seed), 1, i])
         parts.append(render_sequence(motion, lk, rng, assets, int(first_sequence_id) + i))
     return TwoHandFrames.concatenate(parts)
+
+
+def scene_camera(image_px: int, zoom: float = 1.0) -> Any:
+    """The scene camera of every set: ``default_camera().resized(image_px, image_px)`` with both focal lengths
+    multiplied by ``zoom`` (principal point and image size unchanged), a :class:`hands.models.camera.PinholeCamera`.
+
+    ``zoom > 1`` narrows the field of view: the same 3-D hands project ``zoom`` times larger about the image
+    centre (the ``data.zoom`` key of :func:`make_sets`). ``zoom = 1`` returns the unzoomed camera exactly.
+
+    Raises:
+        HandsError: ``zoom`` not a finite number > 0.
+    """
+    from hands.data.motion import default_camera
+
+    z = check_zoom(zoom)
+    cam = default_camera().resized(int(image_px), int(image_px))
+    return cam if z == 1.0 else replace(cam, fx=cam.fx * z, fy=cam.fy * z)
+
+
+def check_zoom(zoom: Any) -> float:
+    """``zoom`` as a float, or :class:`hands.errors.HandsError` (one line) unless it is a finite number > 0."""
+    from hands.errors import HandsError
+
+    if isinstance(zoom, bool) or not isinstance(zoom, int | float | np.integer | np.floating):
+        raise HandsError(f"data.zoom: expected a number > 0, got {zoom!r}")
+    if not (math.isfinite(float(zoom)) and float(zoom) > 0):
+        raise HandsError(f"data.zoom: expected a finite number > 0, got {zoom!r}")
+    return float(zoom)
+
+
+def motion_config(regime: str, n_frames: int, hand_model: str, zoom: float = 1.0) -> Any:
+    """The :class:`hands.data.motion.MotionConfig` of a sequence at ``zoom``.
+
+    The motion generator's in-view check uses the zoomed camera (a sequence a hand of which leaves the narrower
+    view is drawn again from the next attempt's seed), so a zoom > 1 allows :data:`ZOOM_MAX_ATTEMPTS` draws instead
+    of the default 10: measured at 64 px, 40 frames, 4 test seeds, the draws needed were 1 everywhere at zoom 1;
+    ``tzionas`` 1-5 / ``rgb2hands`` 1 at zoom 1.5; ``tzionas`` 9-60 (~3 % accepted: its hands are far apart) /
+    ``rgb2hands`` 1-4 at zoom 2. A zoomed set therefore keeps only the draws whose hands stay inside the narrower
+    view (closer together, nearer the optical axis); the motions are not moved or re-centred.
+    """
+    from hands.data.motion import MotionConfig
+
+    attempts = 10 if zoom <= 1.0 else ZOOM_MAX_ATTEMPTS
+    return MotionConfig(regime=regime, n_frames=int(n_frames), hand_model=hand_model, max_attempts=attempts)
 
 
 # ------------------------------------------------------------------------------------------ data sets
@@ -672,7 +724,8 @@ def make_sets(
 
     Args:
         data_config: the ``data`` config: the keys of :data:`DATA_DEFAULTS` and ``seed`` (the data seed of the
-            test sets, default 0; see :func:`data_sizes`).
+            test sets, default 0; see :func:`data_sizes`), and ``zoom`` (default 1.0: the focal-length factor of
+            the scene camera, :func:`scene_camera`, the same for all four sets; in the fingerprint when != 1).
         hand_model: hand model source (``"builtin"`` or a MANO file/folder).
         cache_dir: cache folder (None: no disk cache).
         seed: the run's seed; the training sets depend on it. The test sets do not: they use the data seed
@@ -691,26 +744,33 @@ def make_sets(
 
     s = data_sizes(data_config)
     px = s["image_px"]
+    zoom = check_zoom(data_config.get("zoom", 1.0))
     test_seed = TEST_DATA_SEED + 2 * s["seed"]
     n_tr, f_tr, n_te, f_te = s["n_train_sequences"], s["train_frames"], s["n_test_sequences"], s["test_frames"]
     builders = {
         "train_synthetic": (
             int(seed),
-            lambda: generate_synthetic(n_tr, f_tr, px, int(seed), hand_model=hand_model),
+            lambda: generate_synthetic(n_tr, f_tr, px, int(seed), hand_model=hand_model, zoom=zoom),
         ),
         "train_reallike": (
             int(seed),
             lambda: reallike.generate_reallike(
-                n_tr, f_tr, px, int(seed), hand_model=hand_model, first_sequence_id=REALLIKE_FIRST_SEQUENCE
+                n_tr,
+                f_tr,
+                px,
+                int(seed),
+                hand_model=hand_model,
+                first_sequence_id=REALLIKE_FIRST_SEQUENCE,
+                zoom=zoom,
             ),
         ),
         "test_tzionas": (
             test_seed,
-            lambda: generate_synthetic(n_te, f_te, px, test_seed, ("tzionas",), "test", hand_model),
+            lambda: generate_synthetic(n_te, f_te, px, test_seed, ("tzionas",), "test", hand_model, zoom=zoom),
         ),
         "test_rgb2hands": (
             test_seed + 1,
-            lambda: generate_synthetic(n_te, f_te, px, test_seed + 1, ("rgb2hands",), "test", hand_model),
+            lambda: generate_synthetic(n_te, f_te, px, test_seed + 1, ("rgb2hands",), "test", hand_model, zoom=zoom),
         ),
     }
     user: dict[str, TwoHandFrames] = {}
@@ -732,6 +792,8 @@ def make_sets(
             continue
         train = name.startswith("train")
         version = reallike.GENERATOR_VERSION if name == "train_reallike" else GENERATOR_VERSION
+        # zoom 1 adds nothing, so the unzoomed sets keep their cache keys of before data.zoom existed
+        zoomed = {} if zoom == 1.0 else {"zoom": zoom, "zoom_max_attempts": ZOOM_MAX_ATTEMPTS}
         fp = fingerprint(
             f"rgb2hands.{name}",
             f"{version}+{_motion_version()}",
@@ -741,6 +803,7 @@ def make_sets(
             seed=data_seed,
             hand_model=str(hand_model),
             params=_generator_params(),
+            **zoomed,
         )
         out[name] = cached(
             cache_dir,
