@@ -2,10 +2,12 @@
 
 Usage: ``PYTHONPATH=src OMP_NUM_THREADS=1 nice -n 19 python benchmarks/probe_rgb2hands_net.py PX STEPS WIDTH [LR]
 [JSON]`` where JSON is a dict merged into the row config (sections ``data``, ``model``, ``train``). Prints the
-process CPU seconds of training and, per test set: IoU of seg class 1 (left) / 2 (right), hand-vs-background IoU,
-keypoint error (heatmap argmax vs ``keypoints2d`` of ``FIT_KP``, px), dense feature error (mean L2 on the
-ground-truth hand pixels, feature units), intra / inter mean absolute error on labelled hand pixels (palm lengths),
-and the same errors of a constant prediction (dense 0.5, depths 0) as the baseline measured in the same run.
+process CPU seconds of training and, per test set: IoU of seg class 1 (left) / 2 (right), hand-vs-background IoU, on
+the true hand pixels the left-vs-right accuracy (``p_right > p_left`` agrees with the label) and the mean margin
+``|p_left - p_right| / (p_left + p_right)`` (0: undecided), keypoint error (heatmap argmax vs ``keypoints2d`` of
+``FIT_KP``, px), dense feature error (mean L2 on the ground-truth hand pixels, feature units), intra / inter mean
+absolute error on labelled hand pixels (palm lengths), and the same errors of a constant prediction (dense 0.5,
+depths 0) as the baseline measured in the same run.
 """
 
 import json
@@ -55,6 +57,10 @@ for name, f in ev.items():
     seg = out.seg_prob.argmax(1)
     ious = [((seg == c) & (f.seg == c)).sum() / max(((seg == c) | (f.seg == c)).sum(), 1) for c in (1, 2)]
     hand_iou = ((seg > 0) & (f.seg > 0)).sum() / ((seg > 0) | (f.seg > 0)).sum()
+    gh = f.seg > 0  # chirality on the true hand pixels, background ignored: left-vs-right accuracy and margin
+    p_l, p_r = out.seg_prob[:, 1][gh], out.seg_prob[:, 2][gh]
+    lr_acc = float(((p_r > p_l) == (f.seg[gh] == 2)).mean())
+    lr_margin = float((np.abs(p_l - p_r) / np.maximum(p_l + p_r, 1e-9)).mean())
     n = len(f)
     am = out.heat.reshape(n, 12, -1).argmax(-1)
     uv = np.stack([am % px, am // px], -1)
@@ -69,7 +75,8 @@ for name, f in ev.items():
     inter = float(np.abs(out.inter - f.inter)[lab].mean())
     intra0, inter0 = float(np.abs(f.intra)[lab].mean()), float(np.abs(f.inter)[lab].mean())
     print(
-        f"{name:20s} IoU L/R {ious[0]:.3f}/{ious[1]:.3f} hand {hand_iou:.3f} kp {kp:.2f}px"
+        f"{name:20s} IoU L/R {ious[0]:.3f}/{ious[1]:.3f} hand {hand_iou:.3f} L-vs-R acc {lr_acc:.3f}"
+        f" margin {lr_margin:.3f} kp {kp:.2f}px"
         f" dense {dense:.3f} (const {dense0:.3f}) intra {intra:.3f} ({intra0:.3f}) inter {inter:.3f} ({inter0:.3f})",
         flush=True,
     )
