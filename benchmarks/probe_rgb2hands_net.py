@@ -8,6 +8,12 @@ the true hand pixels the left-vs-right accuracy (``p_right > p_left`` agrees wit
 ``FIT_KP``, px), dense feature error (mean L2 on the ground-truth hand pixels, feature units), intra / inter mean
 absolute error on labelled hand pixels (palm lengths), and the same errors of a constant prediction (dense 0.5,
 depths 0) as the baseline measured in the same run.
+
+Measured (2026-12-15, shared loaded 2-core machine, 64 px, width 8, 400 steps, lr 3e-3, ``seg_hand_weight`` 4;
+test IoU L/R, hand IoU for tzionas | rgb2hands): ``data.zoom`` 1.0: 0.25/0.00, 0.45 | 0.31/0.00, 0.50; 1.6:
+0.38/0.00, 0.73 | 0.40/0.00, 0.67; 2.0: 0.00/0.37, 0.62 | 0.00/0.33, 0.58 (rerun 0.67 | 0.71; 1200 steps 0.64 |
+0.60); 96 px zoom 1: 0.23/0.00, 0.55 | 0.38/0.00, 0.58. Left-vs-right margin on the true hand pixels 0.01 at zoom
+2 (train frames too): the segmentation stage never decides the chirality; hand size is not the cause.
 """
 
 import json
