@@ -17,6 +17,7 @@ DATA = {
     "n_test_sequences": 4,  # sequences per test set (TZIONAS-like, RGB2HANDS-like)
     "test_frames": 40,  # frames per test sequence (every 5th is annotated)
     "seed": 0,  # data seed of the test sets (fixed for every row and training seed)
+    "zoom": 1.0,  # scene camera focal-length factor for every set (1 = default_camera(); synthetic.scene_camera)
 }
 
 MODEL = {
@@ -147,6 +148,7 @@ RANGES = {
     "data.n_test_sequences": "[1, inf)",
     "data.test_frames": "[5, inf)",
     "data.seed": "[0, inf)",
+    "data.zoom": "(0, inf)",
     "model.method": ("proposed", "oracle", "crop_mano", "crop_2d", "depth_realtime", "depth_offline"),
     "model.width": "[1, inf)",
     "train.steps": "[1, inf)",
