@@ -11,10 +11,25 @@ description: >-
   true segmentation. The energy-ablation (Fig. 5.7), data-ablation (Fig. 5.8) and "w.o. smoothing" (Fig. 5.10)
   rows have no published numbers (the thesis shows them as curves only). Published runtime of Boukhayma et al.:
   "(516) + 16" ms (OpenPose crops + the method), not a single number, so not shown. The depth fits run on
-  TZIONAS-like data only (the thesis has no RGB2HANDS numbers for them).
+  TZIONAS-like data only (the thesis has no RGB2HANDS numbers for them). The smoke and full profiles render at 64 px
+  with the camera zoomed 1.6x (hands ~25 px across): at the 1x framing (~15 px hands) the small CPU network found
+  even hand-vs-background poorly on the test sets (IoU 0.45-0.50 against 0.67-0.73 at 1.6x,
+  benchmarks/probe_rgb2hands_net.py).
 rows:
   - name: Ours (full fit)
     published_as: Ours
+  - name: w.o. smoothing
+    overrides: {fit.temporal: false}
+  - name: w.o. Φ_dense
+    overrides: {fit.dense: false}
+  - name: w.o. Φ_sil
+    overrides: {fit.sil: false}
+  - name: w.o. Φ_key
+    overrides: {fit.key: false}
+  - name: w.o. Φ_intra
+    overrides: {fit.intra: false}
+  - name: w.o. Φ_inter
+    overrides: {fit.inter: false}
   - name: w.o. real-like
     overrides: {data.reallike: false}
   - name: w.o. synthetic
@@ -31,18 +46,6 @@ rows:
   - name: Depth fit, real-time (Mueller et al. style)
     published_as: Mueller et al. (2019)
     overrides: {model.method: depth_realtime}
-  - name: w.o. smoothing
-    overrides: {fit.temporal: false}
-  - name: w.o. Φ_dense
-    overrides: {fit.dense: false}
-  - name: w.o. Φ_sil
-    overrides: {fit.sil: false}
-  - name: w.o. Φ_key
-    overrides: {fit.key: false}
-  - name: w.o. Φ_intra
-    overrides: {fit.intra: false}
-  - name: w.o. Φ_inter
-    overrides: {fit.inter: false}
   - name: Fit to ground-truth maps (oracle)
     overrides: {model.method: oracle}
 columns:
@@ -69,7 +72,7 @@ profiles:
     seeds: 1
     jobs: 2
     overrides:
-      data: {image_px: 64, n_train_sequences: 4, train_frames: 24, n_test_sequences: 2, test_frames: 30}
+      data: {image_px: 64, zoom: 1.6, n_train_sequences: 4, train_frames: 24, n_test_sequences: 2, test_frames: 30}
       train: {steps: 60, batch_size: 8, warmup_steps: 10}
       model: {width: 8}
       crop: {det_steps: 60, kp_steps: 60, mano_steps: 60}
@@ -78,8 +81,8 @@ profiles:
     seeds: 3
     jobs: 2
     overrides:
-      data: {image_px: 64, n_train_sequences: 30, train_frames: 40, n_test_sequences: 4, test_frames: 40}
-      train: {steps: 1200, batch_size: 8}
+      data: {image_px: 64, zoom: 1.6, n_train_sequences: 30, train_frames: 40, n_test_sequences: 4, test_frames: 40}
+      train: {steps: 800, batch_size: 8}
       model: {width: 8}
 published:
   source: thesis Table 5.2 (experiments/published/table-5.2.csv)

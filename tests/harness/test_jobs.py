@@ -102,3 +102,17 @@ def test_profile_jobs_is_checked_and_capped(toy_project, monkeypatch):
     assert runner._jobs(runner.Options(tables=["T.1"], profile="tiny", jobs=3), plan) == 3  # --jobs is not capped
     assert runner._jobs(runner.Options(tables=["T.1"], profile="tiny", jobs=8), plan) == 3  # ... beyond the rows
     assert runner._threads(2) == 1 and runner._threads(1) == 2
+
+
+def test_work_order_rotates_each_process_to_its_own_start():
+    from hands.harness.runner import work_order
+
+    items = list(range(42))
+    assert work_order(items, "0/1") == items
+    assert work_order(items, "0/2") == items
+    second = work_order(items, "1/2")
+    assert second[:3] == [21, 22, 23] and second[-1] == 20
+    assert sorted(second) == items  # every process still visits every row
+    assert work_order(items, "2/3")[0] == 28
+    assert work_order(items, "garbage") == items and work_order(items, "3/2") == items
+    assert work_order([], "1/2") == []

@@ -18,7 +18,10 @@ computed.
 (``--worker``) on the same store and splits the machine's cores between the N processes (torch threads). Every
 process first trains the rows that nobody has claimed yet (the claims make each row train once), then this process
 builds the tables from the finished runs, as a later invocation would reuse them. A worker writes no table and
-no table run; its row runs are top-level runs tagged ``hands.worker``. Small convolutional networks use two CPU
+no table run; its row runs are top-level runs tagged ``hands.worker``. Process ``k`` of N starts its pass ``k / N``
+of the way down the list of rows (then wraps around), so processes seldom start two seeds of one row together: an
+experiment that shares a model between rows or seeds computes it under a lock, and a second process on the same
+model would only wait for it. Small convolutional networks use two CPU
 cores poorly (1.3x for 2 threads here), so two one-thread trainings at once finish about 1.5x sooner.
 """
 
@@ -501,6 +504,7 @@ def reproduce(project: Project, opts: Options, console=None) -> int:
             raise err from None
 
 
+_SLOT_ENV = "HANDS_WORKER_SLOT"  # "k/N": this process is worker k of N (the parent is 0)
 _T0_ENV = "HANDS_INVOCATION_T0"  # the parent's start time, so workers under --force reuse rows computed since
 
 
@@ -549,7 +553,8 @@ def _workers(s: Session, jobs: int, console) -> Iterator[None]:
             log = logs / f"worker-{n}.log"
             with open(log, "w") as out:
                 cmd = [sys.executable, "-m", "hands", *argv, "--worker"]
-                procs.append((subprocess.Popen(cmd, env=env, stdout=out, stderr=subprocess.STDOUT), log))
+                slot = {**env, _SLOT_ENV: f"{n}/{jobs}"}
+                procs.append((subprocess.Popen(cmd, env=slot, stdout=out, stderr=subprocess.STDOUT), log))
         console.print(
             f"{jobs} processes train rows at once ({threads} torch thread{'s' * (threads > 1)} each); "
             f"worker logs: {display_path(logs)}",
@@ -574,31 +579,43 @@ def _work(s: Session, plans: list[TablePlan], console=None) -> int:
     """Train every selected row that no process has finished or claimed (the workers' loop, and the parent's first
     pass under ``--jobs``); its runs have no table parent. Returns 1 if a row failed, else 0."""
     failed = 0
-    for plan in plans:
-        for item in plan.items:
-            if not item.selected or item.config_hash in s.computed:
-                continue
-            exp = experiment_name(item.spec)
-            if _found(s, item) is not None:
-                continue
-            tags = {**_row_tags(s, item), "hands.origin": "computed"}
-            run_id = s.tracker.claim(exp, f"{item.row.name} · seed {item.seed}", tags, None, item.config_hash)
-            if run_id is None:  # another process trains it
-                continue
-            started = time.time()
-            record = _compute(s, item, None, run_id)
-            s.computed[item.config_hash] = record
-            failed |= record.status == "failed"
-            if console is not None:  # one plain line per row: the tables' progress bar comes only afterwards
-                what = "computed" if record.status == "finished" else f"FAILED ({record.error})"
-                console.print(
-                    f"table {item.spec.table} · {item.row.name} · seed {item.seed}: {what} in "
-                    f"{time.time() - started:.0f} s (pid {os.getpid()}) · elapsed "
-                    f"{(time.time() - s.started) / 60:.1f} min",
-                    highlight=False,
-                    soft_wrap=True,
-                )
+    for item in work_order([i for plan in plans for i in plan.items], os.environ.get(_SLOT_ENV, "0/1")):
+        if not item.selected or item.config_hash in s.computed:
+            continue
+        exp = experiment_name(item.spec)
+        if _found(s, item) is not None:
+            continue
+        tags = {**_row_tags(s, item), "hands.origin": "computed"}
+        run_id = s.tracker.claim(exp, f"{item.row.name} · seed {item.seed}", tags, None, item.config_hash)
+        if run_id is None:  # another process trains it
+            continue
+        started = time.time()
+        record = _compute(s, item, None, run_id)
+        s.computed[item.config_hash] = record
+        failed |= record.status == "failed"
+        if console is not None:  # one plain line per row: the tables' progress bar comes only afterwards
+            what = "computed" if record.status == "finished" else f"FAILED ({record.error})"
+            console.print(
+                f"table {item.spec.table} · {item.row.name} · seed {item.seed}: {what} in "
+                f"{time.time() - started:.0f} s (pid {os.getpid()}) · elapsed "
+                f"{(time.time() - s.started) / 60:.1f} min",
+                highlight=False,
+                soft_wrap=True,
+            )
     return int(failed)
+
+
+def work_order(items: Sequence, slot: str) -> list:
+    """``items`` rotated for the process in ``slot`` (``"k/N"``, module docstring): it starts ``k / N`` of the way
+    down the list and wraps around, so every process still visits every item. A malformed slot means ``0/1``."""
+    try:
+        k, n = (int(x) for x in slot.split("/"))
+    except ValueError:
+        k, n = 0, 1
+    if not items or n < 1 or not 0 <= k < n:
+        return list(items)
+    start = (k * len(items)) // n
+    return list(items[start:]) + list(items[:start])
 
 
 def _found(s: Session, item: Item):
