@@ -278,3 +278,16 @@ def test_pose_prior_is_thresholded(tracker):
     assert r.shape == (1, 120)
     pose_part = r[0, 20:110].reshape(2, 45)
     assert float(pose_part[0].abs().sum()) == 0.0 and abs(float(pose_part[1, 0]) - 0.0375**0.5 * 0.5) < 1e-12
+
+
+def test_sample_bilinear_reads_the_last_row_and_column_in_float32():
+    """A point on (or clamped to) the image's last row/column must read that pixel, not past the buffer (a float
+    margin ``W - 1.000001`` rounds to ``W - 1`` in float32 and used to index one row beyond the image)."""
+    from hands.papers.rgb2hands.energies import sample_bilinear
+
+    h = w = 64
+    img = torch.arange(h * w, dtype=torch.float32).reshape(1, 1, h, w)
+    uv = torch.tensor([[[[63.0, 63.0], [70.0, 80.0], [0.0, 63.0], [63.0, 0.0], [10.5, 20.25], [-3.0, -2.0]]]])
+    got = sample_bilinear(img, uv)[0, 0]
+    want = torch.tensor([63 * 64 + 63, 63 * 64 + 63, 63 * 64, 63, 20.25 * 64 + 10.5, 0.0])
+    assert torch.allclose(got, want)

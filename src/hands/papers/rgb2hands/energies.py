@@ -491,12 +491,16 @@ def prepare_observations(
 
 # ------------------------------------------------------------------------------------------ terms
 def sample_bilinear(img: Tensor, uv: Tensor) -> Tensor:
-    """Bilinear lookup: ``img (B, C, H, W)``, ``uv (B, C, N, 2)`` pixels -> ``(B, C, N)``; clamped to the image."""
+    """Bilinear lookup: ``img (B, C, H, W)``, ``uv (B, C, N, 2)`` pixels -> ``(B, C, N)``; clamped to the image.
+
+    The cell's corner is clamped as an integer to ``[0, W - 2] x [0, H - 2]`` (a float margin such as
+    ``W - 1.000001`` rounds back to ``W - 1`` in float32 and then reads past the last row); a point on the last
+    row or column gets fraction 1 in its cell, the same value."""
     b, c, h, w = img.shape
-    u = uv[..., 0].clamp(0.0, w - 1.000001)
-    v = uv[..., 1].clamp(0.0, h - 1.000001)
-    u0 = torch.floor(u).detach()
-    v0 = torch.floor(v).detach()
+    u = uv[..., 0].clamp(0.0, w - 1.0)
+    v = uv[..., 1].clamp(0.0, h - 1.0)
+    u0 = torch.floor(u).clamp(max=w - 2).detach()
+    v0 = torch.floor(v).clamp(max=h - 2).detach()
     fu, fv = u - u0, v - v0
     i0 = (v0.long() * w + u0.long()).reshape(b, c, -1)
     flat = img.reshape(b, c, h * w)
