@@ -18,6 +18,10 @@ Config (a row config; missing keys take :data:`DEFAULTS`):
   (``torch.nn.functional.cross_entropy(weight=(1, w, w))``). The hands cover only ~6 % of the pixels at the
   default camera, so plain CE is dominated by the background and a short training run segments too few hand
   pixels; a weight > 1 counters this class imbalance (measured with ``benchmarks/probe_rgb2hands_net.py``).
+* ``model.seg_lr_weight`` (0.0): weight of an extra left-vs-right cross-entropy on the ground-truth hand pixels
+  (the logits of the two hand classes only), added to ``seg``: the chirality signal that plain CE over three
+  classes gives weakly once hand and background are apart.
+* ``model.coords`` (False): coordinate input channels (:class:`~hands.papers.rgb2hands.network.RGB2HandsNet`).
 * ``train.steps`` (2000), ``train.batch_size`` (8), ``train.lr`` (1e-3, Adam with beta1 = 0.9, beta2 = 0.999,
   5.4.2), ``train.warmup_steps`` (100), ``train.schedule`` (``"cosine"``: linear warm-up then half-cosine decay
   to 0 at ``train.steps``, :func:`hands.papers.modelloss.module.lr_factor`; or ``"constant"``),
@@ -74,6 +78,8 @@ DEFAULTS: dict[str, dict[str, Any]] = {
         "w_intra": 2.0,
         "w_inter": 0.5,
         "seg_hand_weight": 1.0,
+        "seg_lr_weight": 0.0,
+        "coords": False,
     },
     "train": {
         "steps": 2000,
@@ -185,6 +191,8 @@ def resolve_config(config: dict[str, Any]) -> dict[str, dict[str, Any]]:
             raise ValueError(f"model.w_{k} must be >= 0, got {m[f'w_{k}']}")
     if not float(m["seg_hand_weight"]) > 0:
         raise ValueError(f"model.seg_hand_weight must be > 0, got {m['seg_hand_weight']}")
+    if not float(m["seg_lr_weight"]) >= 0:
+        raise ValueError(f"model.seg_lr_weight must be >= 0, got {m['seg_lr_weight']}")
     if t["schedule"] not in SCHEDULES:
         raise ValueError(f"train.schedule must be one of {SCHEDULES}, got {t['schedule']!r}")
     if int(t["steps"]) < 1:
@@ -192,7 +200,9 @@ def resolve_config(config: dict[str, Any]) -> dict[str, dict[str, Any]]:
     return out
 
 
-def loss_terms(out: dict[str, Tensor], batch: dict[str, Tensor], seg_hand_weight: float = 1.0) -> dict[str, Tensor]:
+def loss_terms(
+    out: dict[str, Tensor], batch: dict[str, Tensor], seg_hand_weight: float = 1.0, seg_lr_weight: float = 0.0
+) -> dict[str, Tensor]:
     """The unweighted loss terms of 5.4.2 (module docstring) on one batch.
 
     Args:
@@ -200,6 +210,7 @@ def loss_terms(out: dict[str, Tensor], batch: dict[str, Tensor], seg_hand_weight
         batch: a :mod:`~hands.papers.rgb2hands.batches` batch (``seg``, ``dense``, ``heat``, ``intra``,
             ``inter``, ``mask``).
         seg_hand_weight: cross-entropy weight of the two hand classes relative to the background (1: plain CE).
+        seg_lr_weight: weight of the left-vs-right cross-entropy on the hand pixels added to ``seg`` (0: none).
 
     Returns:
         dict ``term -> scalar`` for every name of :data:`TERMS`.
@@ -210,8 +221,14 @@ def loss_terms(out: dict[str, Tensor], batch: dict[str, Tensor], seg_hand_weight
     if seg_hand_weight != 1.0:
         cw = torch.tensor([1.0, seg_hand_weight, seg_hand_weight], dtype=out["seg_logits"].dtype)
         cw = cw.to(out["seg_logits"].device)
+    seg = torch.nn.functional.cross_entropy(out["seg_logits"], batch["seg"].long(), weight=cw)
+    if seg_lr_weight > 0:
+        hand_px = batch["seg"] > 0  # (B, H, W)
+        if bool(hand_px.any()):
+            lr_logits = out["seg_logits"][:, 1:3].permute(0, 2, 3, 1)[hand_px]  # (P, 2) left, right
+            seg = seg + seg_lr_weight * torch.nn.functional.cross_entropy(lr_logits, batch["seg"][hand_px].long() - 1)
     return {
-        "seg": torch.nn.functional.cross_entropy(out["seg_logits"], batch["seg"].long(), weight=cw),
+        "seg": seg,
         "dense": (((out["dense"] - batch["dense"]) ** 2).sum(1) * hand).sum() / n,
         "heat": ((out["heat"] - batch["heat"]) ** 2).mean(),
         "intra": (((out["intra"] - batch["intra"]) ** 2) * hand).sum() / n,
@@ -238,9 +255,10 @@ class RGB2HandsModule(L.LightningModule):
         super().__init__()
         self.config = resolve_config(config)
         m, t = self.config["model"], self.config["train"]
-        self.net = RGB2HandsNet(int(m["width"]))
+        self.net = RGB2HandsNet(int(m["width"]), bool(m["coords"]))
         self.weights = {k: float(m[f"w_{k}"]) for k in TERMS}
         self.seg_hand_weight = float(m["seg_hand_weight"])
+        self.seg_lr_weight = float(m["seg_lr_weight"])
         self.lr = float(t["lr"])
         self.steps, self.warmup, self.schedule = int(t["steps"]), int(t["warmup_steps"]), str(t["schedule"])
 
@@ -258,7 +276,7 @@ class RGB2HandsModule(L.LightningModule):
         Raises:
             FloatingPointError: if the total loss is not finite (names the terms' values).
         """
-        terms = loss_terms(self(batch["rgb"]), batch, self.seg_hand_weight)
+        terms = loss_terms(self(batch["rgb"]), batch, self.seg_hand_weight, self.seg_lr_weight)
         loss = self.total_loss(terms)
         if not torch.isfinite(loss):
             values = ", ".join(f"l_{k}={v.item():.4g}" for k, v in terms.items())
@@ -355,7 +373,7 @@ def load_predictor(path: str | Path, batch_size: int = 16) -> Predictor:
         if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT:
             raise ValueError(f"not a {CHECKPOINT_FORMAT} checkpoint")
         model_config = resolve_config({"model": ckpt["model"]})["model"]
-        net = RGB2HandsNet(int(model_config["width"]))
+        net = RGB2HandsNet(int(model_config["width"]), bool(model_config["coords"]))
         net.load_state_dict(ckpt["state_dict"], strict=True)
     except Exception as e:  # noqa: BLE001 - any failure to read it is the same user error
         why = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__

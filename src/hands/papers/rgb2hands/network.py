@@ -115,15 +115,21 @@ class RGB2HandsNet(nn.Module):
 
     Args:
         width: base width of every U-Net (channels at full resolution).
+        coords: append two coordinate channels (``x``, ``y`` of the pixel centre, ``-1`` at the left / top edge
+            to ``+1`` at the right / bottom, CoordConv, Liu et al. 2018) to the input of both stages, so that the
+            network can use where in the frame a hand is (the camera faces the person: the left hand is usually
+            on the image's right) besides what it looks like; False: a translation-equivariant network.
     """
 
-    def __init__(self, width: int = 8) -> None:
+    def __init__(self, width: int = 8, coords: bool = False) -> None:
         super().__init__()
         self.width = int(width)
-        self.seg = UNet(3, N_SEG, width)
-        self.dense = UNet(3 + N_SEG, N_DENSE, width)
-        self.heat = UNet(3 + N_SEG, N_HEATMAPS, width)
-        self.depth = UNet(3 + N_SEG, N_DEPTH, width)
+        self.coords = bool(coords)
+        c = 3 + 2 * self.coords
+        self.seg = UNet(c, N_SEG, width)
+        self.dense = UNet(c + N_SEG, N_DENSE, width)
+        self.heat = UNet(c + N_SEG, N_HEATMAPS, width)
+        self.depth = UNet(c + N_SEG, N_DEPTH, width)
         with torch.no_grad():
             self.seg.head.bias.copy_(torch.log(torch.tensor(SEG_PRIOR)))
             self.dense.head.bias.fill_(DENSE_INIT)
@@ -142,6 +148,11 @@ class RGB2HandsNet(nn.Module):
         if rgb.dim() != 4 or rgb.shape[1] != 3:
             raise ValueError(f"RGB2HandsNet: rgb must be (B, 3, H, W), got {tuple(rgb.shape)}")
         x = rgb - 0.5
+        if self.coords:
+            b, _, h, w = rgb.shape
+            ys = torch.linspace(-1.0, 1.0, h, dtype=rgb.dtype, device=rgb.device).view(1, 1, h, 1).expand(b, 1, h, w)
+            xs = torch.linspace(-1.0, 1.0, w, dtype=rgb.dtype, device=rgb.device).view(1, 1, 1, w).expand(b, 1, h, w)
+            x = torch.cat([x, xs, ys], dim=1)
         logits = self.seg(x)
         prob = torch.softmax(logits, dim=1)
         x2 = torch.cat([x, prob], dim=1)  # stage 2 input: RGB + stage-1 masks (with gradient: end to end)
