@@ -340,6 +340,25 @@ def test_every_head_has_the_documented_shapes(name):
     assert c.grad is not None and c.grad.abs().sum() > 0
 
 
+@pytest.mark.parametrize("name", HEAD_NAMES)
+def test_initialize_puts_a_fresh_heads_mode_at_the_data_mean(name):
+    torch.manual_seed(0)
+    kwargs = {"latent_dim": 5} if name == "vae" else {}
+    head = make_head(name, 4, 3, n_blocks=2, hidden=8, **kwargs).double()
+    cond = torch.randn(16, 3, dtype=torch.float64)
+    scale = torch.tensor([0.5, 1.0, 2.0, 0.1], dtype=torch.float64)
+    x = torch.randn(16, 3, 4, dtype=torch.float64) * scale + torch.tensor([1.0, 0.0, -2.0, 3.0], dtype=torch.float64)
+    head.initialize(x, cond)
+    head.eval()
+    mean = x.reshape(-1, 4).mean(0)
+    assert torch.allclose(head.mode(cond), mean.expand(16, 4), atol=1e-9)
+    if name == "gaussian":
+        std = x.reshape(-1, 4).std(0, unbiased=False)
+        assert torch.allclose(head.mean_and_log_sigma(cond)[1], std.log().expand(16, 4), atol=1e-9)
+    with pytest.raises(ValueError, match="x must be"):
+        head.initialize(x[..., :3], cond)
+
+
 @pytest.mark.parametrize("name", ["deterministic_flow", "deterministic_mlp"])
 def test_deterministic_heads_are_dirac(name):
     head = _head(name)

@@ -15,7 +15,11 @@ A.10 reuses HandFlowNet's parts "as much as possible to ensure fair comparison i
   per example and UNWEIGHTED (weights: A.7 for ``nll`` / ``detmag``, :data:`VAE_KL_WEIGHT` for ``kl``):
   ``"nll"`` (mean over the valid annotations ``(B, A, dim)``, ``valid (B, A)`` bool), ``"detmag"``
   (``-log|det|`` at ``n_detmag`` fresh latents, ``cond`` detached), ``"kl"`` (VAE). A.10: MC-dropout and the
-  VAE have neither L_nll nor L_DetMag; every other loss (the trainer's) applies to every head.
+  VAE have neither L_nll nor L_DetMag; every other loss (the trainer's) applies to every head;
+* ``initialize(x, cond)``: data-dependent init from a batch of poses ``x (B[, A], dim)`` (the first training
+  batch's annotations), to call once before training: a fresh head's mode becomes the batch mean of ``x``
+  (FlowHead: the flow's ActNorm chain, :meth:`~.flow.ConditionalGlow.initialize`; Gaussian: also ``σ`` = the
+  batch std; the others: the output bias). Without it a fresh head's mode is 0, a degenerate 6-D rotation.
 
 The heads (the method names of Tables 6.2 / A.1 in brackets):
 
@@ -33,10 +37,10 @@ The heads (the method names of Tables 6.2 / A.1 in brackets):
   ``μ_c``. The reconstruction terms are the trainer's sample losses.
 * :class:`DropoutHead` [MC-dropout, Gal and Ghahramani 2016]: the flow at ``z = 0`` with its dropout layers
   (trained at ``p``, default 0.5); ``sample`` keeps them on at ``p_inference`` (0.5, A.10), one independent
-  mask per sample; ``mode`` runs the network as in its mode (dropout off in eval mode).
+  mask per sample; ``mode`` is the plain forward pass (dropout off in eval mode, at ``p`` in training mode).
 * :class:`DeterministicHead` [deterministic regressors]: ``kind="flow"`` the flow at ``z = 0`` (InterNet
-  stand-in), ``kind="mlp"`` a plain 3-layer MLP (Fan et al. stand-in). ``sample`` returns the mode ``n`` times
-  (a Dirac distribution).
+  stand-in), ``kind="mlp"`` a plain 3-layer ReLU MLP, last weight zero-initialised (Fan et al. stand-in).
+  ``sample`` returns the mode ``n`` times (a Dirac distribution).
 
 :func:`make_head` builds one by its name in :data:`HEADS`.
 """
@@ -134,6 +138,25 @@ class PoseHead(nn.Module):
         """The head's own unweighted per-example terms ``{name: (B,)}``; empty for heads without any."""
         return {}
 
+    @torch.no_grad()
+    def initialize(self, x: Tensor, cond: Tensor) -> None:
+        """Data-dependent init: a fresh head's mode becomes the mean of ``x (B[, A], dim)`` (module doc)."""
+        _check_cond(self, cond)
+        if x.shape[-1] != self.dim or x.shape[0] != cond.shape[0]:
+            raise ValueError(
+                f"{type(self).__name__}: x must be ({cond.shape[0]}, [A,] {self.dim}), got {tuple(x.shape)}"
+            )
+        flat = x.reshape(-1, self.dim)
+        self._init_output(flat.mean(0), flat.std(0, unbiased=False) if flat.shape[0] > 1 else torch.ones_like(flat[0]))
+
+    def _init_output(self, mean: Tensor, std: Tensor) -> None:
+        raise NotImplementedError
+
+
+def _set_output_bias(flow: ConditionalGlow, bias: Tensor) -> None:
+    """At ``z = 0`` a fresh flow (zero coupling outputs, zero biases) outputs its last ActNorm's bias."""
+    flow.blocks[-1].actnorm.bias.copy_(bias)
+
 
 class _DensityTerms:
     """``nll`` over annotations and ``detmag`` at fresh latents, shared by the flow and Gaussian heads."""
@@ -183,6 +206,12 @@ class FlowHead(_DensityTerms, PoseHead):
     def log_det_at(self, z: Tensor, cond: Tensor) -> Tensor:
         return self.flow.log_det_at(z, cond)
 
+    @torch.no_grad()
+    def initialize(self, x: Tensor, cond: Tensor) -> None:
+        """The flow's data-dependent ActNorm init on ``x (B[, A], dim)``."""
+        _check_cond(self, cond)
+        self.flow.initialize(x, cond)
+
 
 class GaussianHead(_DensityTerms, PoseHead):
     """``N(μ(v), diag σ(v)²)`` with ``[μ, s]`` = the flow network at ``z = 0`` (``2 dim`` outputs), A.10."""
@@ -222,6 +251,10 @@ class GaussianHead(_DensityTerms, PoseHead):
     def log_det_at(self, z: Tensor, cond: Tensor) -> Tensor:
         log_sigma = self.mean_and_log_sigma(cond)[1].sum(-1)  # x = μ + σ z: the same at every z
         return log_sigma[:, None].expand(z.shape[:-1]) if z.ndim == 3 else log_sigma
+
+    def _init_output(self, mean: Tensor, std: Tensor) -> None:
+        log_std = (std.clamp_min(1e-6).log() / LOG_SIGMA_CLAMP).clamp(-0.999, 0.999)
+        _set_output_bias(self.net, torch.cat([mean, LOG_SIGMA_CLAMP * torch.atanh(log_std)]))
 
 
 class VAEHead(PoseHead):
@@ -280,6 +313,9 @@ class VAEHead(PoseHead):
     ) -> dict[str, Tensor]:
         return {"kl": self.kl(cond)}  # weight: self.kl_weight (4e-4)
 
+    def _init_output(self, mean: Tensor, std: Tensor) -> None:
+        _set_output_bias(self.decoder, mean)
+
 
 class DropoutHead(PoseHead):
     """MC-dropout: the flow at ``z = 0``, its dropout layers kept on at ``p_inference`` for ``sample`` (A.10)."""
@@ -311,6 +347,9 @@ class DropoutHead(PoseHead):
         _check_cond(self, cond)
         return self.flow.mode(cond)
 
+    def _init_output(self, mean: Tensor, std: Tensor) -> None:
+        _set_output_bias(self.flow, mean)
+
 
 class DeterministicHead(PoseHead):
     """A Dirac prediction: ``kind="flow"`` the flow at ``z = 0``, ``kind="mlp"`` a plain MLP (3 linear layers)."""
@@ -326,6 +365,7 @@ class DeterministicHead(PoseHead):
             self.net = nn.Sequential(
                 nn.Linear(cond_dim, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, dim)
             )
+            nn.init.zeros_(self.net[-1].weight)  # a fresh MLP predicts its bias, as a fresh flow at z = 0
 
     def mode(self, cond: Tensor) -> Tensor:
         _check_cond(self, cond)
@@ -334,6 +374,12 @@ class DeterministicHead(PoseHead):
     def sample(self, cond: Tensor, n: int, generator: torch.Generator | None = None) -> Tensor:
         """The mode repeated: ``(B, n, dim)``, all ``n`` equal."""
         return self.mode(cond)[:, None].repeat(1, _check_n(n), 1)
+
+    def _init_output(self, mean: Tensor, std: Tensor) -> None:
+        if self.kind == "flow":
+            _set_output_bias(self.net, mean)
+        else:
+            self.net[-1].bias.copy_(mean)
 
 
 @contextlib.contextmanager
