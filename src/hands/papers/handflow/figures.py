@@ -4,7 +4,8 @@
   (Tables 6.2 / 6.3 as bars, in the style of :func:`hands.harness.plots.bars_figure`).
 * :func:`sample_overlay`: Fig. 6.5 / A.4 — ``n`` (30) pose samples as semi-transparent skeletons, translated so
   that their right-hand root sits on the mode's, the mode opaque; in the camera view (projected with ``K`` over
-  the crop) and in a novel view (the scene turned about the vertical axis through the mode's centre).
+  the crop) and in a novel view (the scene turned about the vertical axis through the mode's centre, framed on
+  the skeletons).
 * :func:`view_selection_figure`: Fig. 6.6 — the best / worst mono view and the best / worst stereo pair of one
   group from :func:`hands.papers.handflow.viewselect.view_selection`, their crops titled with ambiguity and error.
 
@@ -168,8 +169,16 @@ def sample_overlay(
             ax.imshow(img, interpolation="nearest")
         _draw_skeletons(ax, _project(xs, k), alpha=0.15, lw=0.8)
         _draw_skeletons(ax, _project(ms, k)[None], alpha=1.0, lw=1.8)
-        ax.set_xlim(0, w - 1)
-        ax.set_ylim(h - 1, 0)
+        if deg == 0:
+            ax.set_xlim(-0.5, w - 0.5)
+            ax.set_ylim(h - 0.5, -0.5)
+        else:  # the novel view is framed on the skeletons
+            uv = _project(xs, k).reshape(-1, 2)
+            lo, hi = uv.min(axis=0), uv.max(axis=0)
+            half = 0.55 * max(float((hi - lo).max()), 1.0)
+            mid = 0.5 * (lo + hi)
+            ax.set_xlim(mid[0] - half, mid[0] + half)
+            ax.set_ylim(mid[1] + half, mid[1] - half)
         ax.set_aspect("equal")
         ax.set_xticks([])
         ax.set_yticks([])
@@ -219,5 +228,5 @@ def view_selection_figure(
         ax.set_yticks([])
         ax.set_title(f"{label}\nview {view}\nstd {a[view]:.1f} / err {e[view]:.1f} mm", fontsize=7)
     fig.suptitle(title or "View selection by predicted ambiguity (std), error = MPJPE", fontsize=9)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0, 1, 0.9))
     return _save(fig, path)
