@@ -1,6 +1,6 @@
 """Benchmark: chapter-6 MMD^2 of one image, 100 two-hand samples vs 100 annotations (d = 126), 100 Gaussian kernels.
 
-Prints, measured in the same run (best of ``--repeat``):
+Prints, measured in the same run (best of ``--repeat``, CPU time of the process, single-threaded BLAS):
 
 * the per-kernel Python-loop baseline: for each of the 100 sigmas, the three Gram matrices of Eq. A.6 computed
   from the poses (``cdist`` + ``exp``), as a straightforward implementation would;
@@ -62,9 +62,9 @@ def vectorised(x: np.ndarray, y: np.ndarray) -> float:
 def best_time(fn, *args, repeat: int) -> float:
     best = float("inf")
     for _ in range(repeat):
-        t = time.perf_counter()
+        t = time.process_time()  # CPU time of this (single-threaded) process: robust on a shared, loaded machine
         fn(*args)
-        best = min(best, time.perf_counter() - t)
+        best = min(best, time.process_time() - t)
     return best
 
 

@@ -148,6 +148,22 @@ def test_mmd_identical_near_zero_and_grows_with_shift():
     assert moved["mmd2_rrr"] == pytest.approx(same["mmd2_rrr"]) and moved["mmd2_rr"] == pytest.approx(same["mmd2_rr"])
 
 
+def test_mmd_wide_spread_matches_per_kernel_loop():
+    # ~2 cm per coordinate (the thesis's sample spread): most narrow-kernel values underflow, which the shared
+    # mmd2 leaves out below exp(-700); the result must equal a plain per-kernel evaluation
+    rng = np.random.default_rng(12)
+    x, y = rng.normal(size=(30, 126)) * 0.02, rng.normal(size=(25, 126)) * 0.02 + 0.004
+    n, m = len(x), len(y)
+    vals = []
+    for s in DEFAULT_SIGMAS_M:
+        k = lambda a, b, s=s: np.exp(-((a[:, None] - b[None]) ** 2).sum(-1) / (2 * s * s))  # noqa: E731
+        vals.append((k(x, x).sum() - n) / (n * (n - 1)) + (k(y, y).sum() - m) / (m * (m - 1)) - 2 * k(x, y).mean())
+    from hands.metrics.distribution import mmd2
+
+    assert mmd2(x, y) == pytest.approx(np.mean(vals), abs=1e-14)
+    assert mmd2(x, y, DEFAULT_SIGMAS_M[::-1]) == pytest.approx(np.mean(vals), abs=1e-14)  # any sigma order
+
+
 def test_mmd_uses_only_accepted_and_skips_single_annotation():
     rng = np.random.default_rng(3)
     x, y = gaussian_sets(rng, 2, 10, 1.0)

@@ -46,19 +46,43 @@ def _samples(x: Any, name: str) -> np.ndarray:
     return a.reshape(a.shape[0], -1)
 
 
-# Kernel values evaluated per block (sigmas x pairs): 2^18 float64 = 2 MiB stays in cache, which measured
-# faster than both one big block and a Python loop over sigmas (benchmarks/bench_mmd.py).
-_MAX_CHUNK = 1 << 18
+# Kernel values evaluated per block (sigmas x pairs): 2^17 float64 = 1 MiB stays in cache, which measured faster
+# than one big block and than a Python loop over sigmas on the full distance matrices (benchmarks/bench_mmd.py,
+# benchmarks/bench_handflow_mmd.py).
+_MAX_CHUNK = 1 << 17
+# exp(-t) for t > 700 is < 1e-304: such kernel values are left out (t beyond the cut) or evaluated at t = 700
+# (inside a block whose widest sigma still needs the pair). Either changes a sum by < 1e-300, and it keeps numpy's
+# exp off its slow underflow path, which made wide-spread samples (~2 cm per coordinate) ~1.6x slower.
+_EXP_CUT = 700.0
 
 
 def _weighted_kernel_sums(d2: np.ndarray, weights: np.ndarray, inv_two_sigma2: np.ndarray) -> np.ndarray:
-    """``sum_l w_l exp(-d2_l / (2 sigma_s^2))`` for every sigma ``s``, in blocks of sigmas. Returns ``(S,)``."""
-    out = np.empty(inv_two_sigma2.shape)
-    step = max(1, _MAX_CHUNK // max(d2.size, 1))
-    for start in range(0, inv_two_sigma2.size, step):
-        block = np.multiply.outer(-inv_two_sigma2[start : start + step], d2)
+    """``sum_l w_l exp(-d2_l / (2 sigma_s^2))`` for every sigma ``s``, in blocks of sigmas. Returns ``(S,)``.
+
+    The distances are sorted once; for each sigma only the prefix with ``d2 / (2 sigma^2) <= 700`` is evaluated,
+    sigmas from narrow to wide, several sigmas per block (one broadcast ``exp`` and one matrix-vector product).
+    """
+    order = np.argsort(d2)
+    d2, weights = d2[order], weights[order]
+    by_width = np.argsort(-inv_two_sigma2)  # narrow (large 1 / 2 sigma^2) first: growing prefixes
+    g = inv_two_sigma2[by_width]
+    cut = np.searchsorted(d2, _EXP_CUT / g, side="right")
+    vals = np.zeros(g.shape)
+    buf = np.empty(max(_MAX_CHUNK, d2.size))
+    s0 = int(np.count_nonzero(cut == 0))  # all pairs beyond the cut: sum 0
+    while s0 < g.size:
+        s1 = s0 + 1
+        while s1 < g.size and (s1 + 1 - s0) * cut[s1] <= _MAX_CHUNK:
+            s1 += 1
+        k = cut[s1 - 1]
+        block = buf[: (s1 - s0) * k].reshape(s1 - s0, k)
+        np.multiply.outer(-g[s0:s1], d2[:k], out=block)
+        np.maximum(block, -_EXP_CUT, out=block)
         np.exp(block, out=block)
-        out[start : start + step] = block @ weights
+        vals[s0:s1] = block @ weights[:k]
+        s0 = s1
+    out = np.empty_like(vals)
+    out[by_width] = vals
     return out
 
 
