@@ -291,6 +291,13 @@ def test_view_selection_regret_ordering():
     seq = viewselect.view_selection(samples, gt, groups=[0, 0, 0], covariance="diag")
     assert seq["n_groups"] == 1
     assert seq["mono_regret_best_mm"] <= seq["mono_regret_mean_mm"] <= seq["mono_regret_worst_mm"]
+    same = viewselect.view_selection(samples, gt, mode_world=samples.mean(axis=2), stereo=False)
+    assert same["mono_regret_worst_mm"] == pytest.approx(out["mono_regret_worst_mm"])
+    assert same["stereo_regret_best_mm"] is None
+    rrr = viewselect.view_selection(samples, gt, alignment="rrr", stereo=False)
+    assert rrr["mono_regret_best_mm"] <= rrr["mono_regret_worst_mm"]
+    with pytest.raises(ValueError, match="mode_world"):
+        viewselect.view_selection(samples, gt, mode_world=gt)
     mono = viewselect.view_selection(samples[:, :1], gt)
     assert mono["stereo_regret_best_mm"] is None and mono["mono_regret_best_mm"] == 0.0
 
