@@ -282,6 +282,46 @@ def test_seg_hand_weight_is_the_weighted_mean_of_the_pixel_cross_entropies(frame
         resolve_config({"model": {"seg_hand_weight": 0}})
 
 
+def test_seg_lr_weight_adds_the_left_vs_right_cross_entropy_of_the_hand_pixels(frames):
+    b = TrainBatches({"s": frames}, batch_size=2, seed=0).batch(0)
+    hand = b["seg"] > 0
+    assert bool((b["seg"] == 1).any()) and bool((b["seg"] == 2).any())
+    out = _perfect(b)
+    base = float(loss_terms(out, b)["seg"])
+    assert float(loss_terms(out, b, seg_lr_weight=3.0)["seg"]) == pytest.approx(base, abs=1e-10)  # right: no cost
+    swapped = out["seg_logits"].clone()
+    swapped[:, 1], swapped[:, 2] = out["seg_logits"][:, 2], out["seg_logits"][:, 1]  # every hand the wrong side
+    out = {**out, "seg_logits": swapped}
+    lr_logits = swapped[:, 1:3].permute(0, 2, 3, 1)[hand]
+    lr_ce = float(torch.nn.functional.cross_entropy(lr_logits, b["seg"][hand] - 1))
+    assert lr_ce > 10.0
+    plain = float(loss_terms(out, b)["seg"])
+    assert float(loss_terms(out, b, seg_lr_weight=3.0)["seg"]) == pytest.approx(plain + 3.0 * lr_ce, rel=1e-5)
+    with pytest.raises(ValueError, match="seg_lr_weight"):
+        resolve_config({"model": {"seg_lr_weight": -1}})
+
+
+def test_coordinate_channels_make_the_network_position_aware():
+    torch.manual_seed(0)
+    plain, coords = RGB2HandsNet(4), RGB2HandsNet(4, coords=True)
+
+    def first_conv_inputs(unet):
+        return next(m for m in unet.modules() if isinstance(m, torch.nn.Conv2d)).in_channels
+
+    assert (first_conv_inputs(plain.seg), first_conv_inputs(coords.seg)) == (3, 5)
+    assert (first_conv_inputs(plain.heat), first_conv_inputs(coords.heat)) == (6, 8)
+    for net in (plain, coords):  # random heads so that the outputs depend on the input
+        for m in (net.seg, net.heat):
+            torch.nn.init.normal_(m.head.weight, std=0.5)
+    img = torch.full((1, 3, 32, 32), 0.5)
+    for net, varies in ((plain, False), (coords, True)):
+        with torch.no_grad():
+            logits = net.eval()(img)["seg_logits"][0]
+        inner = logits[:, 8:24, 8:24]  # away from the zero padding's border effects
+        spread = float((inner - inner[:, :1, :1]).abs().max())
+        assert (spread > 1e-3) == varies, spread
+
+
 # ---------------------------------------------------------------------------------------------- training
 def _trainer(steps: int) -> L.Trainer:
     return L.Trainer(
