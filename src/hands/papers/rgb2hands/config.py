@@ -30,6 +30,9 @@ MODEL = {
     "w_heat": 250.0,
     "w_intra": 2.0,
     "w_inter": 0.5,
+    "seg_hand_weight": 1.0,  # CE weight of the two hand classes vs the background (module.py)
+    "seg_lr_weight": 0.0,  # weight of the extra left-vs-right CE on the hand pixels (module.py)
+    "coords": False,  # CoordConv input channels (network.py)
 }
 
 TRAIN = {  # the batch stream's seed is the run seed
@@ -151,6 +154,9 @@ RANGES = {
     "data.zoom": "(0, inf)",
     "model.method": ("proposed", "oracle", "crop_mano", "crop_2d", "depth_realtime", "depth_offline"),
     "model.width": "[1, inf)",
+    "model.seg_hand_weight": "(0, inf)",
+    "model.seg_lr_weight": "[0, inf)",
+    "model.coords": (True, False),
     "train.steps": "[1, inf)",
     "train.batch_size": "[1, inf)",
     "train.lr": "(0, inf)",
