@@ -41,9 +41,22 @@ def _world(frames):
 
 def test_shapes_dtypes_and_disjoint_splits(splits):
     assert set(splits) == {"train", "test"}
-    dtypes = {"rgb": np.uint8, "K": np.float32, "joints3d": np.float32, "joints2d": np.float32, "visible": bool,
-              "valid": bool, "depth": np.float32, "seg": np.uint8, "frame": np.int64, "view": np.int64,
-              "sequence": np.int64, "betas": np.float32, "pose": np.float32, "world_from_camera": np.float32}
+    dtypes = {
+        "rgb": np.uint8,
+        "K": np.float32,
+        "joints3d": np.float32,
+        "joints2d": np.float32,
+        "visible": bool,
+        "valid": bool,
+        "depth": np.float32,
+        "seg": np.uint8,
+        "frame": np.int64,
+        "view": np.int64,
+        "sequence": np.int64,
+        "betas": np.float32,
+        "pose": np.float32,
+        "world_from_camera": np.float32,
+    }
     for f in splits.values():
         assert len(f) == 1 * 2 * 2 and f.image_px == 32
         for name, dt in dtypes.items():
@@ -56,6 +69,10 @@ def test_shapes_dtypes_and_disjoint_splits(splits):
         assert not f.rgb.flags.writeable
         # the crop is centred on the two-hand box: the hands fill the middle of the crop
         assert (f.seg > 0).mean() > 0.15
+        # hand axis (right, left) in seg too: a right joint's pixel shows label 1 more often than a left joint's
+        r = np.rint(f.joints2d).astype(int).clip(0, f.image_px - 1)
+        lab = f.seg[np.arange(len(f))[:, None, None], r[..., 1], r[..., 0]]
+        assert (lab[:, 0] == 1).mean() > (lab[:, 1] == 1).mean() and (lab[:, 1] == 2).mean() > (lab[:, 0] == 2).mean()
     assert not set(splits["train"].sequence) & set(splits["test"].sequence)
     # the two frames of a sequence differ (frame_stride)
     assert np.abs(splits["train"].joints3d[0] - splits["train"].joints3d[2]).max() > 1e-3

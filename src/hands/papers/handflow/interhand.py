@@ -180,8 +180,10 @@ def read_interhand(
     joints_db = _load_json(paths["joint_3d"])
     mano_db = _load_json(paths["MANO_NeuralAnnot"])
     p_data = paths["data"]
-    if not isinstance(data, dict) or not isinstance(data.get("images"), list) or not isinstance(
-        data.get("annotations"), list
+    if (
+        not isinstance(data, dict)
+        or not isinstance(data.get("images"), list)
+        or not isinstance(data.get("annotations"), list)
     ):
         raise DataError(f"{p_data}: expected an object with lists 'images' and 'annotations'")
     images = {}

@@ -52,7 +52,7 @@ n_train_sequences      2               sequences of the training split
 n_test_sequences       1               sequences of the test split
 frames_per_sequence    2               frames per sequence (>= 2)
 n_views                8               cameras per frame (>= 1; InterHand-like: 8-16)
-frame_stride           4               keep every k-th frame of the 30 fps motion (InterHand's 5 fps release ~6)
+frame_stride           6               keep every k-th frame of the 30 fps motion (5 fps, as InterHand's release)
 rgb2hands_fraction     0.75            fraction of sequences in the strong-interaction regime
 cap_deg                60.0            half-angle of the cap of camera directions about the person's front, deg
 distance_m             [0.4, 0.9]      range of the camera distances to the hands' midpoint, metres
@@ -69,8 +69,11 @@ distance to its own hand's nearest vertex: joints sit inside the fingers, so the
 ``near_j`` in front of it; ``tol_m`` = 1 cm). The 3x3 neighbourhood keeps joints at the silhouette (fingertips
 are surface points) and in fingers thinner than a pixel of a 32-px crop visible.
 
-Measured (``benchmarks/bench_handflow_data.py``, one thread, the shared 2-core machine under load): see the
-benchmark's output; tiny (1 sequence x 2 frames x 2 views, 32 px) ~1 s including the motion and the model load.
+Measured (``benchmarks/bench_handflow_data.py``, CPU seconds of one thread on the shared, loaded 2-core machine):
+hand model + assets 1.2 s once per process; tiny (1 sequence x 2 frames x 2 views, 32 px) 0.6-1.8 s, almost all of
+it the motion (its repair passes; seed 0 needs a second attempt); 8 sequences x 8 frames x 8 views at 64 px 7.2 s
+(motions 4.8 s, 4.7 ms per crop besides, 2.6x a bare ``render_two_hands``); a cached split reads in ~5 ms.
+Visible joints 82 %, hand pixels 21 % of the crop on that set.
 """
 
 from __future__ import annotations
@@ -114,7 +117,7 @@ DATA_DEFAULTS: dict[str, Any] = {
     "n_test_sequences": 1,
     "frames_per_sequence": 2,
     "n_views": 8,
-    "frame_stride": 4,
+    "frame_stride": 6,
     "rgb2hands_fraction": 0.75,
     "cap_deg": 60.0,
     "distance_m": [0.4, 0.9],
@@ -241,9 +244,7 @@ def params_to_camera(
     return go, tr
 
 
-def pose_two_hands(
-    model: Any, betas: Any, global_orient: Any, pose: Any, transl: Any
-) -> tuple[np.ndarray, np.ndarray]:
+def pose_two_hands(model: Any, betas: Any, global_orient: Any, pose: Any, transl: Any) -> tuple[np.ndarray, np.ndarray]:
     """Pose ``TwoHandModel`` with chapter-6 parameters (hand axis (right, left), flipped to ``SIDES`` inside).
 
     Args:
@@ -322,7 +323,8 @@ def _regimes(n: int, fraction: float) -> list[str]:
 
 
 def _rig(rng: np.random.Generator, target: np.ndarray, cfg: dict, vertices: np.ndarray) -> np.ndarray:
-    """``(n_views, 4, 4)`` world-from-camera poses around ``target`` seeing every vertex ``(T, 2, V, 3)`` at z > 5 cm."""
+    """``(n_views, 4, 4)`` world-from-camera poses around ``target`` (module docstring); a draw that sees a vertex
+    of ``vertices (T, 2, V, 3)`` closer than 5 cm is redrawn (up to 50 times)."""
     cap = math.radians(cfg["cap_deg"])
     poses = []
     pts = vertices.reshape(-1, 3)
@@ -435,9 +437,7 @@ def _render_sequence(
             out["seg"][i] = seg6
             out["frame"][i] = first_frame + t
             out["view"][i] = v
-            go, tr = params_to_camera(
-                R_cw, t_cw, motion.global_orient[t, ::-1], motion.transl[t, ::-1], wrist
-            )
+            go, tr = params_to_camera(R_cw, t_cw, motion.global_orient[t, ::-1], motion.transl[t, ::-1], wrist)
             out["global_orient"][i] = go
             out["transl"][i] = tr
     out["betas"][:] = motion.betas[::-1]
