@@ -108,9 +108,10 @@ def test_determinism_and_cache_hit(splits, cache_dir, monkeypatch):
 def test_params_reproduce_joints(splits, model):
     for f in splits.values():
         kp, verts = syn.pose_two_hands(model, f.betas, f.global_orient, f.pose, f.transl)
-        assert np.abs(kp - f.joints3d).max() < 1e-5
-        # the left hand (index 1) is the mirrored model: its thumb lies on the other side of the wrist
-        assert verts.shape[:2] == (len(f), 2)
+        assert np.abs(kp - f.joints3d).max() < 1e-5 and verts.shape[:2] == (len(f), 2)
+        # the parameters really are per view: two cameras of one frame see different root poses
+        assert np.abs(f.global_orient[0] - f.global_orient[1]).max() > 1e-2
+        assert np.abs(f.transl[0] - f.transl[1]).max() > 1e-2
 
 
 def test_joints2d_is_projection_and_views_agree(splits):
@@ -152,7 +153,7 @@ def _visibility(model, kp, verts, K, px):
     a = hand_assets("builtin")
     maps = render_two_hands(verts[::-1], (a.faces[0], a.faces[1]), K, px, px, a.features, kp[::-1, 0])
     seg6 = np.choose(maps.seg, [0, 2, 1]).astype(np.uint8)
-    return syn.joint_visibility(seg6, maps.depth, kp, K, syn._near(kp, verts)), seg6
+    return syn.joint_visibility(seg6, maps.depth, kp, K, syn.nearest_vertex_distance(kp, verts)), seg6
 
 
 def test_visibility_when_one_hand_occludes_the_other(model):

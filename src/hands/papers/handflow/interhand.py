@@ -167,7 +167,13 @@ def read_interhand(
     from hands.errors import DataError
     from hands.models.camera import project
     from hands.models.keypoints import KP21_FROM_INTERHAND
-    from hands.papers.handflow.synthetic import _near, joint_visibility, params_to_camera, pose_two_hands, rest_wrists
+    from hands.papers.handflow.synthetic import (
+        joint_visibility,
+        nearest_vertex_distance,
+        params_to_camera,
+        pose_two_hands,
+        rest_wrists,
+    )
     from hands.papers.rgb2hands.synthetic import hand_assets
     from hands.render.two_hands import render_two_hands
 
@@ -290,7 +296,7 @@ def read_interhand(
             if np.all(v_sides[..., 2] > 1e-3):
                 maps = render_two_hands(v_sides, faces, K, px, px, features, kp_m[0, ::-1, 0])
                 seg6 = np.choose(maps.seg, [0, 2, 1]).astype(np.uint8)
-                visible = valid & joint_visibility(seg6, maps.depth, cam_j, K, _near(kp_m[0], v_m[0]))
+                visible = valid & joint_visibility(seg6, maps.depth, cam_j, K, nearest_vertex_distance(kp_m[0], v_m[0]))
                 out["depth"][i], out["seg"][i] = maps.depth, seg6
         out["rgb"][i] = crop
         out["K"][i] = K

@@ -99,6 +99,7 @@ __all__ = [
     "generate_split",
     "joint_visibility",
     "look_at",
+    "nearest_vertex_distance",
     "make_frames",
     "params_to_camera",
     "pose_two_hands",
@@ -307,8 +308,9 @@ def joint_visibility(
     return inside & ~other_front & seen
 
 
-def _near(keypoints: np.ndarray, vertices: np.ndarray) -> np.ndarray:
-    """``(2, 21)`` distance of each keypoint ``(2, 21, 3)`` to its own hand's nearest vertex ``(2, V, 3)``."""
+def nearest_vertex_distance(keypoints: np.ndarray, vertices: np.ndarray) -> np.ndarray:
+    """``(2, 21)`` distance of each keypoint ``(2, 21, 3)`` to its own hand's nearest vertex ``(2, V, 3)`` (the
+    ``near`` of :func:`joint_visibility`; invariant under rigid motions of the pair), metres."""
     d2 = (
         (keypoints**2).sum(-1)[:, :, None]
         + (vertices**2).sum(-1)[:, None, :]
@@ -406,7 +408,9 @@ def _render_sequence(
     }
     faces = (assets.faces[0], assets.faces[1])
     for t in range(t_frames):
-        near = _near(kp_w[t, ::-1], verts_w[t, ::-1])  # rigid-invariant: once per frame, (right, left)
+        near = nearest_vertex_distance(
+            kp_w[t, ::-1], verts_w[t, ::-1]
+        )  # rigid-invariant: once per frame, (right, left)
         for v in range(n_v):
             i = t * n_v + v
             pose_wc = rig[v]
