@@ -163,6 +163,7 @@ class HandModel(nn.Module):
         pose: torch.Tensor | None = None,
         global_orient: torch.Tensor | None = None,
         transl: torch.Tensor | None = None,
+        rotations: torch.Tensor | None = None,
     ) -> HandOutput:
         """Pose and shape the hand.
 
@@ -173,11 +174,15 @@ class HandModel(nn.Module):
                 in pca space zeros mean ``hands_mean``).
             global_orient: ``(B, 3)`` root axis-angle (zeros by default).
             transl: ``(B, 3)`` translation in metres (zeros by default).
+            rotations: ``(B, 16, 3, 3)`` local joint rotation matrices (root first, MANO joint order) instead of
+                ``pose`` and ``global_orient`` (which must then be None); the output's ``full_pose`` is None.
 
         Returns:
             :class:`HandOutput`.
         """
-        b = _batch_size(betas, pose, global_orient, transl)
+        if rotations is not None and (pose is not None or global_orient is not None):
+            raise ValueError("HandModel: give either rotations or pose/global_orient, not both")
+        b = _batch_size(betas, pose, global_orient, transl, rotations)
         prep = self._lbs_prep
         if prep.basis is not self._lbs_basis:  # buffers moved/cast (.to) or swapped (functional_call)
             prep = self._lbs_prep = prep.with_tensors({k: getattr(self, f"_lbs_{k}") for k in self._lbs_names})
@@ -190,6 +195,8 @@ class HandModel(nn.Module):
             t if t is None or (t.dtype == dt and t.device == dev) else t.to(dtype=dt, device=dev)
             for t in (betas, pose, global_orient, transl)
         )
+        if rotations is not None and (rotations.dtype != dt or rotations.device != dev):
+            rotations = rotations.to(dtype=dt, device=dev)
         betas = zeros(prep.n_betas) if betas is None else betas
         if betas.dim() != 2 or betas.shape[1] > prep.n_betas:
             raise ValueError(f"HandModel: betas must be (B, K<={prep.n_betas}), got {tuple(betas.shape)}")
@@ -200,8 +207,16 @@ class HandModel(nn.Module):
         for name, t in (("global_orient", global_orient), ("transl", transl)):
             if t.dim() != 2 or t.shape[1] != 3:
                 raise ValueError(f"HandModel: {name} must be (B, 3), got {tuple(t.shape)}")
-        full_pose = torch.cat([global_orient, self.articulation(pose)], dim=1)
-        vertices, joints, transforms, rest_joints, _ = lbs_prepared(prep, betas, full_pose, transl)
+        if rotations is None:
+            full_pose = torch.cat([global_orient, self.articulation(pose)], dim=1)
+        else:
+            full_pose = None
+            if rotations.shape != (b, prep.n_joints, 3, 3):
+                raise ValueError(
+                    f"HandModel: rotations must be (B, {prep.n_joints}, 3, 3), got {tuple(rotations.shape)}"
+                )
+        lbs_pose = full_pose if rotations is None else rotations
+        vertices, joints, transforms, rest_joints, _ = lbs_prepared(prep, betas, lbs_pose, transl)
         keypoints = torch.cat([joints, vertices.index_select(1, self.fingertip_ids)], dim=1).index_select(
             1, self._kp_index
         )

@@ -411,7 +411,8 @@ def lbs_prepared(
     Args:
         prep: from :func:`prepare_lbs` (its tensors' dtype/device are the computation's).
         betas: ``(B, K')`` shape coefficients, ``K' <= K``.
-        pose: ``(B, 3 J)`` axis-angle per joint in radians (joint 0 = global orientation), MANO joint order.
+        pose: ``(B, 3 J)`` axis-angle per joint in radians (joint 0 = global orientation), MANO joint order, or
+            ``(B, J, 3, 3)`` the local rotation matrices themselves (e.g. from a 6-D representation).
         transl: ``(B, 3)`` translation in metres, or ``None`` (zero).
 
     Returns:
@@ -421,13 +422,16 @@ def lbs_prepared(
     """
     b, k = betas.shape
     n = prep.n_joints
-    if pose.shape != (b, 3 * n):
-        raise ValueError(f"lbs expects pose (B, {3 * n}) = ({b}, {3 * n}), got {tuple(pose.shape)}")
+    if pose.shape != (b, 3 * n) and pose.shape != (b, n, 3, 3):
+        raise ValueError(f"lbs expects pose ({b}, {3 * n}) or rotations ({b}, {n}, 3, 3), got {tuple(pose.shape)}")
     if k > prep.n_betas:
         raise ValueError(f"lbs: {k} shape coefficients but only {prep.n_betas} shape directions")
     if transl is None:
         transl = betas.new_zeros(b, 3)
-    rot = axis_angle_to_matrix(pose.reshape(b, n, 3).index_select(1, prep.level_perm))  # (B, J, 3, 3) level order
+    if pose.dim() == 4:
+        rot = pose.index_select(1, prep.level_perm)  # (B, J, 3, 3) level order
+    else:
+        rot = axis_angle_to_matrix(pose.reshape(b, n, 3).index_select(1, prep.level_perm))
     if k < prep.n_betas:
         betas = torch.nn.functional.pad(betas, (0, prep.n_betas - k))  # zero rows: the same sums
     # [transl, betas, R_1..R_{J-1} flattened]; the pose features (R_j - I) of eq. 3.10 have their -I in offset
