@@ -215,10 +215,10 @@ def test_l_nll_mean_over_accepted_only():
 
 
 def _tiny_net(seed: int = 0) -> HandFlowNet:
-    from hands.papers.handflow.flow import ConditionalGlow
+    from hands.papers.handflow.heads import FlowHead
 
     torch.manual_seed(seed)
-    return HandFlowNet(ImageEncoder(16, 4, 2, 1), ConditionalGlow(PSI_DIM, 16, 2, 32)).double()
+    return HandFlowNet(ImageEncoder(16, 4, 2, 1), FlowHead(PSI_DIM, 16, 2, 32)).double()
 
 
 def _batch(frames: HandFlowFrames, model: TwoHandModel) -> dict:
@@ -233,7 +233,7 @@ def test_l_nll_pulls_the_flow_to_the_annotations(frames, model64):
     net = _tiny_net()
     batch = _batch(frames, model64)
     w = resolve_loss_config({"loss": {k: (1.0 if k == "nll" else 0) for k in TERMS}})
-    net.head.initialize(batch["psi"][:, 0], net.encoder(batch["rgb"]))
+    net.head.flow.initialize(batch["psi"][:, 0], net.encoder(batch["rgb"]))
     opt = torch.optim.Adam(net.parameters(), lr=3e-3)
     first = None
     for _ in range(15):
@@ -269,9 +269,9 @@ def test_l_detmag_gives_no_gradient_to_the_encoder(frames, model64):
 def test_loss_terms_switchable_and_finite(frames, model64):
     net = _tiny_net()
     batch = _batch(frames, model64)
-    net.head.initialize(batch["psi"][:, 0], net.encoder(batch["rgb"]))
+    net.head.flow.initialize(batch["psi"][:, 0], net.encoder(batch["rgb"]))
     all_terms = loss_terms(net, batch, model64, resolve_loss_config({}), torch.Generator().manual_seed(0))
-    assert tuple(all_terms) == TERMS and all(torch.isfinite(v) for v in all_terms.values())
+    assert tuple(all_terms) == TERMS[:-1] and all(torch.isfinite(v) for v in all_terms.values())
     for k in TERMS:
         w = resolve_loss_config({"loss": {k: False}})
         assert k not in loss_terms(net, batch, model64, w), k
@@ -316,7 +316,10 @@ class _Record(L.Callback):
 def _annotations(frames: HandFlowFrames) -> Annotations:
     """3 slots: the ground truth, a copy with a bent finger, and an unaccepted slot."""
     n = len(frames)
-    rep = {k: np.repeat(getattr(frames, k)[:, None], 3, axis=1).copy() for k in ("betas", "global_orient", "pose", "transl")}
+    rep = {
+        k: np.repeat(getattr(frames, k)[:, None], 3, axis=1).copy()
+        for k in ("betas", "global_orient", "pose", "transl")
+    }
     rep["pose"][:, 1, :, 3] += 0.3
     joints = np.repeat(frames.joints3d[:, None], 3, axis=1)
     accepted = np.ones((n, 3), dtype=bool)

@@ -7,8 +7,8 @@ batch of a per-image value:
 
 * ``nll`` (6.4): ``-ln p(ψ*_a | v)``, mean over the image's *accepted* annotations ``a`` (MultiHands; annotation 0
   alone without them).
-* ``detmag`` (6.5): ``-ln |det ∂f_v(z)/∂z|`` at the flow's samples ``z ~ N(0, I)`` (the same ``z`` as the ``J2D``
-  samples), with the condition ``v`` *detached*: the term shapes the flow only, never the image encoder (6.2.3).
+* ``detmag`` (6.5): ``-ln |det ∂f_v(z)/∂z|`` at ``loss.n_samples`` fresh latents ``z ~ N(0, I)`` per image, with
+  the condition ``v`` *detached*: the term shapes the flow only, never the image encoder (6.2.3).
   ``loss.detmag_at = "annotations"`` evaluates it at ``z = f_v^{-1}(ψ*)`` instead (then, with
   ``λ_DetMag = λ_nll``, it cancels the log-determinant of ``L_nll`` in the flow's gradient exactly).
 * ``psi`` (6.6): ``||f_v(0) - ψ*||²`` summed over the 218 values, ψ* = one annotation per image chosen at random
@@ -18,6 +18,10 @@ batch of a per-image value:
 * ``j2d`` (6.8): ``sum_i η_i ||Π(J(ψ)_i) - P2D_i||²`` over the visible joints, in **normalised crop units**
   (pixels / (W/2), the crop spans [-1, 1]), averaged over the mode and ``loss.n_samples`` (2) samples.
 * ``theta`` (6.9): ``sum_{A ∈ θ} ||AᵀA - I||²_F`` over the 32 6-D rotations, averaged over the same predictions.
+* ``kl`` (A.10, the VAE baseline only): ``KL(q(c | v) || N(0, I))`` of :class:`~hands.papers.handflow.heads.VAEHead`.
+
+The baseline heads of :mod:`hands.papers.handflow.heads` get the terms they define: ``nll`` and ``detmag`` where
+the head has a density / a sampling Jacobian (flow, Gaussian), every other term for every head (A.10).
 
 Units and weights. A.7 gives the weights, not the units; they are chosen so that the weighted terms keep the
 magnitudes the weights imply: with metres, a 2 cm joint error gives ``L_J3D = 42 x 4e-4 = 0.017`` and
@@ -28,9 +32,9 @@ magnitudes the weights imply: with metres, a 2 cm joint error gives ``L_J3D = 42
 ``L_ψ`` is O(1-100) (the 218 values are O(1), :mod:`hands.papers.handflow.psi`).
 
 Config ``config["loss"]`` (missing keys take :data:`LOSS_DEFAULTS`): one weight per term (``nll``, ``detmag``,
-``psi``, ``j3d``, ``j2d``, ``theta``); a weight of 0, ``False`` or ``None`` switches the term off (it is then not
-computed at all, e.g. the ablation rows "w.o. L_DetMag"); ``n_samples`` (2): samples for ``j2d``/``theta``/
-``detmag``; ``detmag_at`` (``"samples"`` or ``"annotations"``).
+``psi``, ``j3d``, ``j2d``, ``theta``, ``kl`` = 4e-4); a weight of 0, ``False`` or ``None`` switches the term off
+(it is then not computed at all, e.g. the ablation rows "w.o. L_DetMag"); ``n_samples`` (2): samples for
+``j2d``/``theta``/``detmag``; ``detmag_at`` (``"samples"`` or ``"annotations"``).
 """
 
 from __future__ import annotations
@@ -59,8 +63,8 @@ __all__ = [
 ]
 
 #: the terms of Eq. 6.3 in logging order
-TERMS = ("nll", "detmag", "psi", "j3d", "j2d", "theta")
-#: A.7's weights, the samples of 6.8 and where L_DetMag is evaluated
+TERMS = ("nll", "detmag", "psi", "j3d", "j2d", "theta", "kl")
+#: A.7's weights (+ the VAE baseline's KL weight of A.10), the samples of 6.8 and where L_DetMag is evaluated
 LOSS_DEFAULTS: dict[str, Any] = {
     "nll": 1e-3,
     "detmag": 1e-3,
@@ -68,6 +72,7 @@ LOSS_DEFAULTS: dict[str, Any] = {
     "j3d": 1e2,
     "j2d": 1e-1,
     "theta": 1e-1,
+    "kl": 4e-4,
     "n_samples": 2,
     "detmag_at": "samples",
 }
@@ -199,17 +204,18 @@ def loss_terms(
     """The unweighted terms of Eq. 6.3 that have a positive weight, on one batch (module docstring).
 
     Args:
-        net: a :class:`~hands.papers.handflow.network.HandFlowNet` (its ``encoder`` gives ``v``; its ``head``
-            is a conditional flow with ``log_prob``, ``forward(z, cond) -> (x, log_det)``, ``inverse``, ``mode``).
+        net: a :class:`~hands.papers.handflow.network.HandFlowNet`: its ``encoder`` gives ``v``, its ``head`` is a
+            :class:`~hands.papers.handflow.heads.PoseHead` (``nll`` / ``detmag`` are computed where the head has
+            ``nll`` / ``log_det_at``, ``kl`` where it has ``kl``, i.e. the VAE).
         batch: ``rgb (B, 3, H, W)`` float ``[0, 1]``, ``K (B, 3, 3)``, ``psi (B, A, 218)`` the annotations,
             ``accepted (B, A)`` bool, ``psi_mode (B, 218)`` the chosen annotation, ``joints3d (B, 2, 21, 3)`` m
             of the chosen annotation, ``joints2d (B, 2, 21, 2)`` pixels, ``visible`` / ``valid`` ``(B, 2, 21)``.
         model: the :class:`~hands.models.two_hands.TwoHandModel` (``J`` of Eq. 6.7).
         weights: :func:`resolve_loss_config` output.
-        generator: draws the samples' ``z`` (default: the global generator).
+        generator: draws the samples and the latents of ``detmag`` (default: the global generator).
 
     Returns:
-        ``{term: scalar}`` for the switched-on terms of :data:`TERMS`.
+        ``{term: scalar}`` for the switched-on terms of :data:`TERMS` that the head supports.
     """
     on = {k for k in TERMS if weights[k] > 0}
     rgb = batch["rgb"]
@@ -217,15 +223,25 @@ def loss_terms(
     cond = net.encoder(rgb)
     head = net.head
     terms: dict[str, Tensor] = {}
-    if "nll" in on or ("detmag" in on and weights["detmag_at"] == "annotations"):
-        psi_a = batch["psi"].to(cond)
-        a = psi_a.shape[1]
-        flat = psi_a.reshape(b * a, PSI_DIM)
-        if "nll" in on:
-            terms["nll"] = l_nll(head.log_prob(flat, cond.repeat_interleave(a, 0)).reshape(b, a), batch["accepted"])
-        if "detmag" in on and weights["detmag_at"] == "annotations":
-            _, log_det_inv = head.inverse(flat, cond.detach().repeat_interleave(a, 0))
-            terms["detmag"] = l_detmag(-log_det_inv[batch["accepted"].reshape(-1).bool()])  # ln|det df| = -ln|det df⁻¹|
+    s = int(weights["n_samples"])
+    if "nll" in on:
+        nll = head.nll(batch["psi"].to(cond), cond)  # (B, A)
+        if nll is not None:
+            terms["nll"] = l_nll(-nll, batch["accepted"])
+    if "detmag" in on and weights["detmag_at"] == "annotations":
+        from hands.papers.handflow.heads import FlowHead
+
+        if not isinstance(head, FlowHead):
+            raise ValueError("loss.detmag_at = 'annotations' needs the flow head (model.head = 'flow')")
+        _, log_det_inv = head.flow.inverse(batch["psi"].to(cond), cond.detach())  # (B, A): -ln|det df/dz| at f^-1(ψ*)
+        terms["detmag"] = l_detmag(-log_det_inv[batch["accepted"].bool()])
+    elif "detmag" in on:
+        z = torch.randn(b, s, PSI_DIM, generator=generator, dtype=cond.dtype, device=cond.device)
+        log_det = head.log_det_at(z, cond.detach())  # no gradient into the encoder (6.2.3)
+        if log_det is not None:
+            terms["detmag"] = l_detmag(log_det)
+    if "kl" in on and hasattr(head, "kl"):
+        terms["kl"] = head.kl(cond).mean()
     preds = []  # ψ of the mode and the samples, (B, 218) each
     if on & {"psi", "j3d", "j2d", "theta"}:
         mode = head.mode(cond)
@@ -235,17 +251,8 @@ def loss_terms(
         if "j3d" in on:
             j = joints_from_psi(mode, batch["K"], model, image_px)
             terms["j3d"] = l_j3d(j, batch["joints3d"].to(j), batch["valid"])
-    s = int(weights["n_samples"])
-    need_samples = bool(on & {"j2d", "theta"})
-    need_detmag_samples = "detmag" in on and weights["detmag_at"] == "samples"
-    if need_samples or need_detmag_samples:
-        z = torch.randn(b * s, PSI_DIM, generator=generator, dtype=cond.dtype, device=cond.device)
-        if need_samples:
-            x, _ = head.forward(z, cond.repeat_interleave(s, 0))
-            preds.extend(x.reshape(b, s, PSI_DIM).unbind(1))
-        if need_detmag_samples:
-            _, log_det = head.forward(z, cond.detach().repeat_interleave(s, 0))
-            terms["detmag"] = l_detmag(log_det)
+    if on & {"j2d", "theta"}:
+        preds.extend(head.sample(cond, s, generator).unbind(1))
     if "j2d" in on:
         p = torch.stack(preds, dim=1)  # (B, P, 218)
         j = joints_from_psi(p.reshape(-1, PSI_DIM), batch["K"].repeat_interleave(p.shape[1], 0), model, image_px)

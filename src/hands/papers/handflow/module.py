@@ -6,8 +6,14 @@ Config (a row config; missing keys take :data:`DEFAULTS`, ``loss`` takes
 * ``model.feat_dim`` (128), ``model.width`` (16), ``model.n_stages`` (4), ``model.blocks`` (1), ``model.norm``
   (``"instance"``): the image encoder (:class:`~hands.papers.handflow.network.ImageEncoder`, a small ResNet in
   place of the thesis's InterHand2.6M-pre-trained ResNet-50, which needs 224 px and weights we do not have).
-* ``model.head`` (``"flow"``): the conditional GLOW of :mod:`hands.papers.handflow.flow` with ``model.flow_blocks``
-  (8) steps of coupling MLPs ``model.flow_hidden`` (256) wide and ``model.dropout`` (0.0).
+* ``model.head`` (``"flow"``): the pose head, a name of :func:`hands.papers.handflow.heads.make_head`
+  (``flow`` = HandFlowNet's conditional GLOW; ``gaussian``, ``vae``, ``mc_dropout``, ``deterministic_flow``,
+  ``deterministic_mlp`` the baselines of A.10), built with ``n_blocks = model.flow_blocks`` (8), ``hidden =
+  model.flow_hidden`` (256), ``dropout = model.dropout`` (0.0; flow, gaussian, vae) and the extra keyword
+  arguments ``model.head_kwargs`` (``{}``, e.g. ``{"p": 0.5}`` for MC-dropout). Before the first step the head is
+  initialised from the data (:func:`initialize_head`): the flow's ActNorm layers (GLOW's data-dependent init), and
+  for the baselines that run a flow at ``z = 0`` the same init, so that every head starts near the mean ψ (a
+  zero ψ would put the hands ~100 m away, :data:`~hands.papers.handflow.psi.MIN_SCALE`).
 * ``model.hand_model`` (``"builtin"``): the :class:`~hands.models.two_hands.TwoHandModel` source of ``J(ψ)``.
 * ``train.steps`` (2000), ``train.batch_size`` (16), ``train.lr`` (1e-4) and ``train.weight_decay`` (1e-4) of
   AdamW (A.7; the other AdamW settings PyTorch's defaults), ``train.seed`` (0: the batch stream, the choice of the
@@ -38,7 +44,7 @@ from torch import Tensor
 
 from hands.errors import HandsError
 from hands.papers.handflow.frames import Annotations, HandFlowFrames
-from hands.papers.handflow.losses import TERMS, loss_terms, resolve_loss_config, total_loss
+from hands.papers.handflow.losses import loss_terms, resolve_loss_config, total_loss
 from hands.papers.handflow.network import HandFlowNet, ImageEncoder
 from hands.papers.handflow.psi import PSI_DIM, joints_from_psi, psi_from_params
 
@@ -50,6 +56,7 @@ __all__ = [
     "HandFlowModule",
     "Predictor",
     "build_net",
+    "initialize_head",
     "load_predictor",
     "resolve_config",
     "train_handflow",
@@ -66,6 +73,7 @@ DEFAULTS: dict[str, dict[str, Any]] = {
         "flow_blocks": 8,
         "flow_hidden": 256,
         "dropout": 0.0,
+        "head_kwargs": {},
         "hand_model": "builtin",
     },
     "train": {
@@ -79,7 +87,7 @@ DEFAULTS: dict[str, dict[str, Any]] = {
         "jitter": {"brightness": 0.2, "contrast": 0.2, "saturation": 0.2},
     },
 }
-HEADS = ("flow",)
+HEADS = ("flow", "gaussian", "vae", "mc_dropout", "deterministic_flow", "deterministic_mlp")
 CHECKPOINT_FORMAT = "hands.handflow.net/1"
 
 
@@ -118,13 +126,41 @@ def resolve_config(config: dict[str, Any]) -> dict[str, Any]:
 
 
 def build_net(model_config: dict[str, Any]) -> HandFlowNet:
-    """The :class:`HandFlowNet` of a resolved ``model`` section."""
-    from hands.papers.handflow.flow import ConditionalGlow
+    """The :class:`HandFlowNet` of a resolved ``model`` section (encoder + the head ``model.head``)."""
+    from hands.papers.handflow.heads import make_head
 
     m = model_config
     encoder = ImageEncoder(int(m["feat_dim"]), int(m["width"]), int(m["n_stages"]), int(m["blocks"]), str(m["norm"]))
-    head = ConditionalGlow(PSI_DIM, int(m["feat_dim"]), int(m["flow_blocks"]), int(m["flow_hidden"]), float(m["dropout"]))
+    kwargs: dict[str, Any] = {"n_blocks": int(m["flow_blocks"]), "hidden": int(m["flow_hidden"])}
+    if m["head"] in ("flow", "gaussian", "vae"):
+        kwargs["dropout"] = float(m["dropout"])
+    head = make_head(str(m["head"]), PSI_DIM, int(m["feat_dim"]), **{**kwargs, **dict(m["head_kwargs"])})
     return HandFlowNet(encoder, head)
+
+
+@torch.no_grad()
+def initialize_head(head: Any, psi: Tensor, cond: Tensor) -> None:
+    """Data-dependent init of a head from annotations ``psi (B, 218)`` and their images' ``cond (B, feat_dim)``.
+
+    The flow (HandFlowNet, MC-dropout, deterministic-flow heads; the VAE's decoder with a zero code; the Gaussian's
+    ``[μ, s]`` network with ``s = 0``): :meth:`~hands.papers.handflow.flow.ConditionalGlow.initialize`, so that
+    ``f(0)`` starts near the mean ψ. The MLP head: its last bias = the mean ψ.
+    """
+    from hands.papers.handflow.flow import ConditionalGlow
+    from hands.papers.handflow.heads import DeterministicHead, DropoutHead, FlowHead, GaussianHead, VAEHead
+
+    if isinstance(head, FlowHead):
+        head.flow.initialize(psi, cond)
+    elif isinstance(head, DropoutHead):
+        head.flow.initialize(psi, cond)
+    elif isinstance(head, GaussianHead):
+        head.net.initialize(torch.cat([psi, torch.zeros_like(psi)], dim=1), cond)
+    elif isinstance(head, VAEHead):
+        head.decoder.initialize(psi, cond.new_zeros(len(psi), head.latent_dim))
+    elif isinstance(head, DeterministicHead) and isinstance(head.net, ConditionalGlow):
+        head.net.initialize(psi, cond)
+    elif isinstance(head, DeterministicHead):
+        head.net[-1].bias.copy_(psi.mean(0))
 
 
 def _hand_model(source: str) -> Any:
@@ -170,8 +206,12 @@ class CropSet:
         flat = {k: v.reshape(n * a, *v.shape[2:]) for k, v in params.items()}
         psi = np.concatenate(
             [
-                psi_from_params(*(flat[k][i : i + 512] for k in ("betas", "global_orient", "pose", "transl")),
-                                k_rep[i : i + 512], model, w)  # fmt: skip
+                psi_from_params(
+                    *(flat[k][i : i + 512] for k in ("betas", "global_orient", "pose", "transl")),
+                    k_rep[i : i + 512],
+                    model,
+                    w,
+                )  # fmt: skip
                 for i in range(0, n * a, 512)
             ]
         )
@@ -339,7 +379,10 @@ class Predictor:
         """``(B, 218)`` float32: the mode ψ of each crop ``rgb (B, W, W, 3)`` uint8."""
         rgb, _ = self._inputs(rgb, np.zeros((len(rgb), 3, 3)))
         with torch.inference_mode():
-            out = [self.net.head.mode(self._cond(rgb[a : a + self.batch_size])) for a in range(0, len(rgb), self.batch_size)]
+            out = [
+                self.net.head.mode(self._cond(rgb[a : a + self.batch_size]))
+                for a in range(0, len(rgb), self.batch_size)
+            ]
         return torch.cat(out).cpu().numpy() if out else np.zeros((0, PSI_DIM), np.float32)
 
     def mode(self, rgb: np.ndarray, K: np.ndarray) -> np.ndarray:
@@ -378,10 +421,10 @@ class Predictor:
         n = int(n)
         parts = []
         device = next(self.net.parameters()).device
-        with torch.inference_mode(), torch.random.fork_rng(devices=[device] if device.type == "cuda" else []):
-            torch.manual_seed(int(seed))
+        generator = torch.Generator(device).manual_seed(int(seed))
+        with torch.inference_mode():
             for a in range(0, len(rgb), self.batch_size):
-                psi = self.net.head.sample(self._cond(rgb[a : a + self.batch_size]), n)  # (b, n, 218)
+                psi = self.net.head.sample(self._cond(rgb[a : a + self.batch_size]), n, generator)  # (b, n, 218)
                 if joints:
                     b = psi.shape[0]
                     k = np.repeat(K[a : a + self.batch_size], n, axis=0)
@@ -457,7 +500,7 @@ def train_handflow(
     # data-dependent ActNorm initialisation on (up to) 256 crops' annotation 0 before the first step
     with torch.no_grad():
         first = crops.batch(np.arange(min(len(crops), 256)))
-        module.net.head.initialize(first["psi"][:, 0], module.net.encoder(first["rgb"]))
+        initialize_head(module.net.head, first["psi"][:, 0], module.net.encoder(first["rgb"]))
     stream = CropBatches(crops, int(t["batch_size"]), int(t["seed"]), t["jitter"] if t["augment"] else None)
     loader = torch.utils.data.DataLoader(stream, batch_size=None, num_workers=0)
     trainer.fit(module, train_dataloaders=loader)

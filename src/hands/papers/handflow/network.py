@@ -63,7 +63,9 @@ class ImageEncoder(nn.Module):
         norm: ``"instance"`` or ``"batch"``.
     """
 
-    def __init__(self, feat_dim: int = 128, width: int = 16, n_stages: int = 4, blocks: int = 1, norm: str = "instance"):
+    def __init__(
+        self, feat_dim: int = 128, width: int = 16, n_stages: int = 4, blocks: int = 1, norm: str = "instance"
+    ):
         super().__init__()
         if norm not in NORMS:
             raise ValueError(f"ImageEncoder: norm must be one of {NORMS}, got {norm!r}")
