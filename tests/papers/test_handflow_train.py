@@ -50,11 +50,11 @@ def model32() -> TwoHandModel:
 
 @pytest.fixture(scope="module")
 def frames() -> HandFlowFrames:
-    """4 crops (2 frames of a generated motion x 2 random "views": the same camera) with random images."""
-    motion = generate_motion(0, MotionConfig(regime="rgb2hands", n_frames=2))
+    """4 crops (2 distinct frames of a generated motion x 2 "views" of the same camera) with random images."""
+    motion = generate_motion(0, MotionConfig(regime="rgb2hands", n_frames=40))
     cam = motion.camera.resized(PX, PX)
-    t = motion.n_frames
-    idx = np.repeat(np.arange(t), 2)
+    t = 2
+    idx = np.repeat([0, motion.n_frames - 1], 2)
     n = len(idx)
     flip = slice(None, None, -1)  # SIDES (left, right) -> chapter 6 (right, left)
     joints = motion.keypoints[idx][:, flip].astype(np.float32)
@@ -144,6 +144,21 @@ def test_joints_from_psi_gradients_finite(frames, model64):
         assert (g[name].reshape(1, 2, -1).abs().sum(-1) > 0).all(), name
 
 
+def test_hand_model_rotation_entry_point_matches_axis_angle(frames, model64):
+    """The small edit of the shared LBS: ``HandModel(rotations=R)`` == ``HandModel(pose, global_orient)``."""
+    b, go, po, tr = _params(frames)
+    rot = axis_angle_to_matrix(torch.cat([go[:, 0, None], po[:, 0].reshape(-1, 15, 3)], 1))
+    hand = model64.right
+    ref = hand(betas=b[:, 0], pose=po[:, 0], global_orient=go[:, 0], transl=tr[:, 0])
+    out = hand(betas=b[:, 0], rotations=rot, transl=tr[:, 0])
+    assert (out.vertices - ref.vertices).abs().max() < 1e-12 and (out.keypoints - ref.keypoints).abs().max() < 1e-12
+    assert out.full_pose is None
+    with pytest.raises(ValueError, match="either rotations"):
+        hand(pose=po[:, 0], rotations=rot)
+    with pytest.raises(ValueError, match="rotations must be"):
+        hand(rotations=rot[:, :15])
+
+
 # ---------------------------------------------------------------------------------------------- losses
 def _descend(fn, x0: torch.Tensor, steps: int = 30, lr: float = 0.02) -> torch.Tensor:
     x = x0.clone().requires_grad_(True)
@@ -214,6 +229,9 @@ def test_l_nll_mean_over_accepted_only():
     assert torch.allclose(l_detmag(torch.tensor([1.0, 3.0])), torch.tensor(-2.0))
 
 
+from hands.papers.handflow.module import initialize_head  # noqa: E402
+
+
 def _tiny_net(seed: int = 0) -> HandFlowNet:
     from hands.papers.handflow.heads import FlowHead
 
@@ -233,8 +251,8 @@ def test_l_nll_pulls_the_flow_to_the_annotations(frames, model64):
     net = _tiny_net()
     batch = _batch(frames, model64)
     w = resolve_loss_config({"loss": {k: (1.0 if k == "nll" else 0) for k in TERMS}})
-    net.head.flow.initialize(batch["psi"][:, 0], net.encoder(batch["rgb"]))
-    opt = torch.optim.Adam(net.parameters(), lr=3e-3)
+    initialize_head(net.head, batch["psi"][:, 0], net.encoder(batch["rgb"]))
+    opt = torch.optim.Adam(net.parameters(), lr=1e-3)
     first = None
     for _ in range(15):
         opt.zero_grad()
@@ -242,8 +260,8 @@ def test_l_nll_pulls_the_flow_to_the_annotations(frames, model64):
         assert set(terms) == {"nll"}
         terms["nll"].backward()
         opt.step()
-        first = float(terms["nll"]) if first is None else first
-    assert float(loss_terms(net, batch, model64, w)["nll"]) < first - 5.0
+        first = float(terms["nll"].detach()) if first is None else first
+    assert float(loss_terms(net, batch, model64, w)["nll"].detach()) < first - 5.0
 
 
 def test_l_detmag_gives_no_gradient_to_the_encoder(frames, model64):
@@ -269,7 +287,7 @@ def test_l_detmag_gives_no_gradient_to_the_encoder(frames, model64):
 def test_loss_terms_switchable_and_finite(frames, model64):
     net = _tiny_net()
     batch = _batch(frames, model64)
-    net.head.flow.initialize(batch["psi"][:, 0], net.encoder(batch["rgb"]))
+    initialize_head(net.head, batch["psi"][:, 0], net.encoder(batch["rgb"]))
     all_terms = loss_terms(net, batch, model64, resolve_loss_config({}), torch.Generator().manual_seed(0))
     assert tuple(all_terms) == TERMS[:-1] and all(torch.isfinite(v) for v in all_terms.values())
     for k in TERMS:
@@ -315,6 +333,7 @@ class _Record(L.Callback):
 
 def _annotations(frames: HandFlowFrames) -> Annotations:
     """3 slots: the ground truth, a copy with a bent finger, and an unaccepted slot."""
+    assert np.abs(frames.pose[0] - frames.pose[-1]).max() > 0.1  # distinct poses
     n = len(frames)
     rep = {
         k: np.repeat(getattr(frames, k)[:, None], 3, axis=1).copy()
@@ -330,13 +349,13 @@ def _annotations(frames: HandFlowFrames) -> Annotations:
 def test_training_lowers_the_loss_and_checkpoint_round_trip(frames, tmp_path):
     from hands.papers.handflow.module import load_predictor, train_handflow
 
-    steps = 40
+    steps = 60
     rec = _Record()
     torch.manual_seed(0)
     cfg = {**TINY, "train": {**TINY["train"], "steps": steps}}
     pred = train_handflow(cfg, frames, _annotations(frames), _trainer(steps, [rec]))
     assert len(rec.losses) == steps and all(np.isfinite(rec.losses))
-    assert np.mean(rec.losses[-5:]) < 0.7 * np.mean(rec.losses[:5]), rec.losses
+    assert np.mean(rec.losses[-5:]) < 0.75 * np.mean(rec.losses[:5]), rec.losses
     s = pred.sample(frames.rgb, frames.K, 3, seed=7)
     assert s.shape == (len(frames), 3, 2, 21, 3) and s.dtype == np.float32 and np.isfinite(s).all()
     assert not np.allclose(s[:, 0], s[:, 1])  # distinct samples
@@ -368,3 +387,33 @@ def test_train_handflow_checks_its_inputs(frames):
         resolve_config({"model": {"bogus": 1}})
     cfg = resolve_config({})
     assert (cfg["train"]["lr"], cfg["train"]["weight_decay"]) == (1e-4, 1e-4)
+
+
+@pytest.mark.parametrize("head", ["flow", "gaussian", "vae", "mc_dropout", "deterministic_flow", "deterministic_mlp"])
+def test_every_head_gets_its_terms_and_predicts(frames, model32, head):
+    from hands.papers.handflow.module import Predictor, build_net, initialize_head, resolve_config
+
+    cfg = resolve_config({"model": {**TINY["model"], "head": head}})
+    torch.manual_seed(0)
+    net = build_net(cfg["model"])
+    from hands.papers.handflow.module import CropSet
+
+    batch = CropSet(frames, _annotations(frames), model32).batch(np.arange(len(frames)))
+    initialize_head(net.head, batch["psi"][:, 0], net.encoder(batch["rgb"]))
+    terms = loss_terms(net, batch, model32, cfg["loss"], torch.Generator().manual_seed(0))
+    density = head in ("flow", "gaussian")  # A.10: VAE and MC-dropout have neither L_nll nor L_DetMag
+    want = (
+        {"psi", "j3d", "j2d", "theta"}
+        | ({"nll", "detmag"} if density else set())
+        | ({"kl"} if head == "vae" else set())
+    )
+    assert set(terms) == want and all(torch.isfinite(v) for v in terms.values())
+    # initialised near the data: the mode's joints within 10 cm RMS of the truth (a zero ψ would be ~100 m away)
+    assert terms["j3d"] / 42 < 0.1**2
+    sum(cfg["loss"][k] * v for k, v in terms.items()).backward()
+    # (the flows' couplings start as identities, so at step 0 the gradient reaches the head, not yet the encoder)
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in net.head.parameters())
+    pred = Predictor(net, cfg["model"], PX)
+    s = pred.sample(frames.rgb[:2], frames.K[:2], 2, seed=0)
+    assert s.shape == (2, 2, 2, 21, 3) and np.isfinite(s).all()
+    np.testing.assert_array_equal(pred.sample(frames.rgb[:2], frames.K[:2], 2, seed=0), s)

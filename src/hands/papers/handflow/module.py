@@ -89,6 +89,8 @@ DEFAULTS: dict[str, dict[str, Any]] = {
 }
 HEADS = ("flow", "gaussian", "vae", "mc_dropout", "deterministic_flow", "deterministic_mlp")
 CHECKPOINT_FORMAT = "hands.handflow.net/1"
+#: ψ units: noise added to the annotations that initialise a flow head (:func:`initialize_head`)
+INIT_NOISE = 0.01
 
 
 def resolve_config(config: dict[str, Any]) -> dict[str, Any]:
@@ -144,10 +146,18 @@ def initialize_head(head: Any, psi: Tensor, cond: Tensor) -> None:
 
     The flow (HandFlowNet, MC-dropout, deterministic-flow heads; the VAE's decoder with a zero code; the Gaussian's
     ``[μ, s]`` network with ``s = 0``): :meth:`~hands.papers.handflow.flow.ConditionalGlow.initialize`, so that
-    ``f(0)`` starts near the mean ψ. The MLP head: its last bias = the mean ψ.
+    ``f(0)`` starts near the mean ψ. The MLP head: its last bias = the mean ψ. The flows are initialised on
+    ``psi`` plus Gaussian noise of :data:`INIT_NOISE` (a fixed seed), so that a value that barely varies in the
+    batch (one person's shape, a tiny training set) does not start as a near-singular density: its ActNorm scale
+    is then at least ~``INIT_NOISE``, not the raw std (e.g. 1e-4, where one AdamW step on the bias moves it by
+    many standard deviations and ``L_nll`` explodes).
     """
     from hands.papers.handflow.flow import ConditionalGlow
     from hands.papers.handflow.heads import DeterministicHead, DropoutHead, FlowHead, GaussianHead, VAEHead
+
+    if not isinstance(head, DeterministicHead) or head.kind == "flow":
+        g = torch.Generator(psi.device).manual_seed(0)
+        psi = psi + INIT_NOISE * torch.randn(psi.shape, generator=g, dtype=psi.dtype, device=psi.device)
 
     if isinstance(head, FlowHead):
         head.flow.initialize(psi, cond)
