@@ -417,3 +417,26 @@ def test_every_head_gets_its_terms_and_predicts(frames, model32, head):
     s = pred.sample(frames.rgb[:2], frames.K[:2], 2, seed=0)
     assert s.shape == (2, 2, 2, 21, 3) and np.isfinite(s).all()
     np.testing.assert_array_equal(pred.sample(frames.rgb[:2], frames.K[:2], 2, seed=0), s)
+
+
+def test_trains_on_the_synthetic_generator_crops(model64):
+    """End to end on helper data's crops (principal point off the crop centre): ψ reproduces their joints and a
+    short run trains and predicts."""
+    from hands.papers.handflow.module import train_handflow
+    from hands.papers.handflow.synthetic import make_frames
+
+    cfg_data = {"image_px": PX, "n_train_sequences": 1, "n_test_sequences": 1, "frames_per_sequence": 2, "n_views": 2}
+    train = make_frames(cfg_data, seed=0)["train"]
+    assert np.abs(train.K[:, :2, 2] - (PX - 1) / 2).max() > 0.5  # the case t's crop-centre origin is for
+    psi = _psi(train, model64)
+    j = joints_from_psi(psi, torch.as_tensor(train.K, dtype=torch.float64), model64, PX)
+    assert (j - torch.as_tensor(train.joints3d, dtype=torch.float64)).abs().max() < 1e-5
+    t = split_psi(psi)["t"]
+    assert torch.allclose(
+        (PX - 1) / 2 + t * PX / 2, torch.as_tensor(train.joints2d[:, :, 0], dtype=torch.float64), atol=1e-3
+    )
+    steps = 3
+    pred = train_handflow(
+        {**TINY, "train": {**TINY["train"], "steps": steps}, "data": cfg_data}, train, None, _trainer(steps)
+    )
+    assert np.isfinite(pred.sample(train.rgb, train.K, 2)).all()
