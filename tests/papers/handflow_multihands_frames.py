@@ -117,6 +117,4 @@ def open_hands_frames(image_px: int = 32) -> HandFlowFrames:
         with torch.no_grad():
             kp = hand(global_orient=torch.as_tensor(orient[h : h + 1])).keypoints[0, 9].numpy()
         transl[h] = np.array([-0.1 if h == 0 else 0.1, 0.0, 0.5]) - kp
-    return frames_from_params(
-        np.zeros((1, 2, 10)), orient[None], np.zeros((1, 2, 45)), transl[None], image_px=image_px
-    )
+    return frames_from_params(np.zeros((1, 2, 10)), orient[None], np.zeros((1, 2, 45)), transl[None], image_px=image_px)

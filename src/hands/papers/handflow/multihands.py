@@ -191,8 +191,6 @@ class _Scene:
     fixed: Any  # (N, 2, 21) bool
     occluded: Any  # (N, 2, 21) bool
     start: Any  # (N, 2, 5) long: first movable finger offset s (2..4), 0 = finger not movable
-    pix_uv: Any  # (N, P, 2) hand pixels (u, v), padded
-    pix_ok: Any  # (N, P) bool
     parents: tuple[int, ...]
     kp_index: Any  # (21,) into cat([16 joints, 5 tips])
     tables: tuple[Any, Any, Any]
@@ -237,8 +235,11 @@ def _build_scene(frames: HandFlowFrames, model: Any, cfg: dict) -> _Scene:
     if rc[0].shape != rc[1].shape:
         raise ValueError("multihands: the two hands have different numbers of collision spheres")
     aa0 = torch.cat(
-        [torch.as_tensor(np.asarray(frames.global_orient), dtype=dt)[:, :, None], torch.as_tensor(
-            np.asarray(frames.pose), dtype=dt).reshape(n, 2, 15, 3)], dim=2
+        [
+            torch.as_tensor(np.asarray(frames.global_orient), dtype=dt)[:, :, None],
+            torch.as_tensor(np.asarray(frames.pose), dtype=dt).reshape(n, 2, 15, 3),
+        ],
+        dim=2,
     )
     K = torch.as_tensor(np.asarray(frames.K), dtype=dt)
     j3d = torch.as_tensor(np.asarray(frames.joints3d), dtype=dt)
@@ -249,13 +250,6 @@ def _build_scene(frames: HandFlowFrames, model: Any, cfg: dict) -> _Scene:
     mirror = torch.tensor(np.tile([1.0, -1.0, -1.0], 15), dtype=dt)
     kp_idx = [j if j >= 0 else 16 + TIP_KP21.index(kk) for kk, j in enumerate(KP21_FROM_MANO16)]
     tables = tuple(torch.as_tensor(t) for t in _tables())
-    fg = depth > 0
-    counts = fg.flatten(1).sum(1)
-    p = max(int(counts.max()), 1)
-    order = torch.argsort((~fg).flatten(1).to(torch.int8), dim=1, stable=True)[:, :p]  # hand pixels first
-    w = depth.shape[2]
-    pix_uv = torch.stack([order % w, order // w], dim=-1).to(dt)
-    pix_ok = torch.arange(p)[None] < counts[:, None]
     scene = _Scene(
         K=K,
         rest_joints=torch.stack(rest, 1),
@@ -274,8 +268,6 @@ def _build_scene(frames: HandFlowFrames, model: Any, cfg: dict) -> _Scene:
         fixed=torch.zeros(n, 2, 21, dtype=torch.bool),
         occluded=torch.zeros(n, 2, 21, dtype=torch.bool),
         start=torch.zeros(n, 2, 5, dtype=torch.long),
-        pix_uv=pix_uv,
-        pix_ok=pix_ok,
         parents=parents,
         kp_index=torch.tensor(kp_idx),
         tables=tables,
@@ -502,11 +494,23 @@ def _sample_joint(scene: _Scene, img: Any, hand: Any, centre: Any, radius: Any, 
     """
     import torch
 
+    from hands.models.camera import project
+
     cfg = scene.cfg
-    uv = scene.pix_uv[img]  # (B, P, 2)
-    b, p = uv.shape[:2]
-    uv = uv + torch.from_numpy(rng.uniform(-_JITTER, _JITTER, (b, p, 2)))
+    _, h_img, w_img = scene.depth.shape
     k = scene.K[img]
+    # the pixels the sphere can cover: a window around its centre's pixel, half-width f r (z + |x|) / (z (z - r))
+    # (the largest image-plane offset of a point of the sphere) plus a pixel; one window size for all chains
+    cz = centre[:, 2].clamp_min(radius + 1e-3)
+    reach = radius[:, None] * (cz[:, None] + centre[:, :2].abs()) / (cz * (cz - radius))[:, None]  # (B, 2)
+    half = int(min(max(h_img, w_img), math.ceil(float((reach * k[:, [0, 1], [0, 1]]).max()) + 1.0)))
+    off = torch.arange(-half, half + 1, dtype=centre.dtype)
+    grid = torch.stack(torch.meshgrid(off, off, indexing="xy"), dim=-1).reshape(-1, 2)  # (G, 2) (du, dv)
+    cpix = torch.round(project(centre, k))  # (B, 2)
+    pix = cpix[:, None] + grid[None]  # (B, G, 2) pixel centres (u, v)
+    inside = (pix[..., 0] >= 0) & (pix[..., 0] <= w_img - 1) & (pix[..., 1] >= 0) & (pix[..., 1] <= h_img - 1)
+    b, p = pix.shape[:2]
+    uv = pix + torch.from_numpy(rng.uniform(-_JITTER, _JITTER, (b, p, 2)))
     y = (uv[..., 1] - k[:, None, 1, 2]) / k[:, None, 1, 1]
     x = (uv[..., 0] - k[:, None, 0, 2] - k[:, None, 0, 1] * y) / k[:, None, 0, 0]
     dirs = torch.stack([x, y, torch.ones_like(x)], dim=-1)  # (B, P, 3), z = 1: t is the depth
@@ -517,15 +521,21 @@ def _sample_joint(scene: _Scene, img: Any, hand: Any, centre: Any, radius: Any, 
     sq = disc.clamp_min(0.0).sqrt()
     t = torch.stack([(qb - sq) / qa, (qb + sq) / qa], dim=-1)  # (B, P, 2)
     q = t[..., None] * dirs[:, :, None]  # (B, P, 2, 3)
-    r = torch.round(uv[..., 1]).long().clamp(0, scene.depth.shape[1] - 1)
-    c = torch.round(uv[..., 0]).long().clamp(0, scene.depth.shape[2] - 1)
+    r = pix[..., 1].long().clamp(0, h_img - 1)
+    c = pix[..., 0].long().clamp(0, w_img - 1)
     im = img[:, None].expand(b, p)
     d, s = scene.depth[im, r, c], scene.seg[im, r, c]
     own = (hand + 1)[:, None]
-    tol = torch.where(s == own, torch.tensor(float(cfg["occlusion_tol_own_m"]), dtype=d.dtype), torch.tensor(float(cfg["occlusion_tol_other_m"]), dtype=d.dtype))
-    valid = (scene.pix_ok[img] & (disc >= 0) & (s > 0))[..., None] & (t > _MIN_Z) & (t > (d + tol)[..., None])
+    tol = torch.where(
+        s == own,
+        torch.tensor(float(cfg["occlusion_tol_own_m"]), dtype=d.dtype),
+        torch.tensor(float(cfg["occlusion_tol_other_m"]), dtype=d.dtype),
+    )
+    valid = (inside & (disc >= 0) & (s > 0))[..., None] & (t > _MIN_Z) & (t > (d + tol)[..., None])
     if float(cfg["proposal_cone_deg"]) < 180:
-        cos = ((q - centre[:, None, None]) * (current - centre)[:, None, None]).sum(-1) / (radius * radius)[:, None, None]
+        cos = ((q - centre[:, None, None]) * (current - centre)[:, None, None]).sum(-1) / (radius * radius)[
+            :, None, None
+        ]
         valid &= cos >= math.cos(math.radians(float(cfg["proposal_cone_deg"])))
     keys = torch.from_numpy(rng.random((b, p, 2)))
     keys = torch.where(valid, keys, torch.full_like(keys, -1.0)).flatten(1)

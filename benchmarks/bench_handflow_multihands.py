@@ -1,0 +1,99 @@
+"""Benchmark: MultiHands generation rate (annotations/s) and acceptance, vs a naive Gaussian-noise rejection sampler.
+
+MultiHands (:func:`hands.papers.handflow.multihands.make_annotations`, thesis defaults: 100 iterations per
+annotation) on a few two-hand crops of the chapter-5 motion generator (rendered by the tests' frame helper until the
+chapter-6 data generator is used here). The baseline, measured in the same run, is the naive sampler A.8 warns
+against: Gaussian noise on every articulation angle of both hands (``sigma_pose`` rad) and on both translations
+(``sigma_transl_m``), each proposal checked against the same four plausibility criteria, as many proposals as
+MultiHands made.
+
+    python benchmarks/bench_handflow_multihands.py [--images 4] [--n 20] [--px 64] [--iterations 100]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+
+def load_frames(n_images: int, px: int):
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "papers"))
+    from handflow_multihands_frames import motion_frames, two_hand_model
+
+    frames = tuple(range(0, 8 * n_images, 8))
+    return motion_frames(seed=3, frames=frames, image_px=px), two_hand_model()
+
+
+def naive_sampler(frames, model, cfg, n_proposals: int, sigma_pose: float, sigma_transl_m: float, seed: int = 0):
+    """Acceptance of Gaussian-noise proposals around the ground truth under the same plausibility criteria."""
+    from hands.models.rotations import axis_angle_to_matrix
+    from hands.papers.handflow.multihands import _build_scene, _checks, _forward, _log_likelihood, _sphere_centres
+
+    rng = np.random.default_rng(seed)
+    t0 = time.perf_counter()
+    accepted = total = 0
+    with torch.no_grad():
+        scene = _build_scene(frames, model, cfg)
+        per_image = max(1, n_proposals // len(frames))
+        for i in range(len(frames)):
+            b = per_image
+            img = torch.full((b,), i, dtype=torch.long)
+            aa = scene.aa0[img].clone()
+            aa[:, :, 1:] += torch.from_numpy(sigma_pose * rng.standard_normal((b, 2, 15, 3)))
+            transl = scene.transl0[img] + torch.from_numpy(sigma_transl_m * rng.standard_normal((b, 2, 3)))
+            hand = torch.arange(2).repeat(b)
+            img2 = img.repeat_interleave(2)
+            kp, a = _forward(scene, img2, hand, axis_angle_to_matrix(aa).flatten(0, 1), transl.flatten(0, 1))
+            ll = _log_likelihood(scene, hand, aa[:, :, 1:].flatten(2).reshape(2 * b, 45)).reshape(b, 2)
+            cen = _sphere_centres(scene, img2, hand, a).reshape(b, 2, -1, 3)
+            checks = _checks(scene, img, kp.reshape(b, 2, 21, 3), ll, cen, scene.sphere_radii[img])
+            ok = checks["2d"] & checks["occlusion"] & checks["pca"] & checks["collision"]
+            accepted += int(ok.sum())
+            total += b
+    return accepted, total, time.perf_counter() - t0
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--images", type=int, default=4)
+    ap.add_argument("--n", type=int, default=20)
+    ap.add_argument("--px", type=int, default=64)
+    ap.add_argument("--iterations", type=int, default=100)
+    ap.add_argument("--sigma-pose", type=float, default=0.1)
+    ap.add_argument("--sigma-transl-m", type=float, default=0.005)
+    args = ap.parse_args()
+
+    from hands.data.cache import MEMORY
+    from hands.papers.handflow.multihands import _config, make_annotations
+
+    frames, model = load_frames(args.images, args.px)
+    cfg = {"iterations": args.iterations}
+    MEMORY.clear()
+    t = time.perf_counter()
+    ann = make_annotations(frames, args.n, cfg, model, seed=0)
+    wall = time.perf_counter() - t
+    m = ann.meta
+    print(f"MultiHands: {len(frames)} crops of {args.px} px, {args.n} annotations each, {args.iterations} iterations")
+    print(f"  annotations found  {m['annotations']} / {len(frames) * args.n}   ({wall:.2f} s wall)")
+    print(f"  annotations/s      {m['annotations_per_s']:.2f}")
+    print(f"  proposals          {m['proposals']}, accepted {m['accepted']}, rate {m['acceptance_rate']:.3f}")
+    print(f"  rejected by        {m['rejected']}  (no occluded point on the sphere: {m['no_candidate']})")
+    acc, tot, sec = naive_sampler(
+        frames, model, _config(cfg), max(m["proposals"], 1000), args.sigma_pose, args.sigma_transl_m
+    )
+    rate = acc / tot
+    print(
+        f"naive Gaussian noise (sigma {args.sigma_pose} rad, {1e3 * args.sigma_transl_m:.0f} mm): "
+        f"{acc} / {tot} accepted, rate {rate:.4f}, {tot / sec:.0f} proposals/s"
+    )
+    ratio = (m["acceptance_rate"] / rate) if rate > 0 else float("inf")
+    print(f"acceptance-rate ratio MultiHands / naive: {ratio:.1f}x")
+
+
+if __name__ == "__main__":
+    main()
