@@ -3,9 +3,10 @@
 MultiHands (:func:`hands.papers.handflow.multihands.make_annotations`, thesis defaults: 100 iterations per
 annotation) on a few two-hand crops of the chapter-5 motion generator (rendered by the tests' frame helper until the
 chapter-6 data generator is used here). The baseline, measured in the same run, is the naive sampler A.8 warns
-against: Gaussian noise on every articulation angle of both hands (``sigma_pose`` rad) and on both translations
-(``sigma_transl_m``), each proposal checked against the same four plausibility criteria, as many proposals as
-MultiHands made.
+against: Gaussian noise on every articulation angle of both hands (``--sigma-pose`` rad; 0.1, 0.03, 0.01) and on
+both translations (``--sigma-transl-m``, 1 mm), each proposal checked against the same four plausibility criteria,
+as many proposals as MultiHands made. Besides the acceptance rates it prints how far the accepted annotations are
+from the ground truth (the largest root-relative joint move, mm): a tiny sigma is accepted often and changes little.
 
     python benchmarks/bench_handflow_multihands.py [--images 4] [--n 20] [--px 64] [--iterations 100]
 """
@@ -37,6 +38,7 @@ def naive_sampler(frames, model, cfg, n_proposals: int, sigma_pose: float, sigma
     rng = np.random.default_rng(seed)
     t0 = time.perf_counter()
     accepted = total = 0
+    moves = []
     with torch.no_grad():
         scene = _build_scene(frames, model, cfg)
         per_image = max(1, n_proposals // len(frames))
@@ -55,7 +57,15 @@ def naive_sampler(frames, model, cfg, n_proposals: int, sigma_pose: float, sigma
             ok = checks["2d"] & checks["occlusion"] & checks["pca"] & checks["collision"]
             accepted += int(ok.sum())
             total += b
-    return accepted, total, time.perf_counter() - t0
+            j = kp.reshape(b, 2, 21, 3)[ok]
+            moves.append(spread(j.numpy(), frames.joints3d[i].astype(np.float64)))
+    return accepted, total, time.perf_counter() - t0, np.concatenate(moves)
+
+
+def spread(joints: np.ndarray, gt: np.ndarray) -> np.ndarray:
+    """``(M,)`` mm: largest root-relative joint displacement of each annotation ``(M, 2, 21, 3)`` from ``gt``."""
+    rel = joints - joints[..., :1, :] - (gt - gt[..., :1, :])
+    return 1e3 * np.linalg.norm(rel, axis=-1).reshape(len(joints), 42).max(1, initial=0.0)
 
 
 def main() -> None:
@@ -64,8 +74,8 @@ def main() -> None:
     ap.add_argument("--n", type=int, default=20)
     ap.add_argument("--px", type=int, default=64)
     ap.add_argument("--iterations", type=int, default=100)
-    ap.add_argument("--sigma-pose", type=float, default=0.1)
-    ap.add_argument("--sigma-transl-m", type=float, default=0.005)
+    ap.add_argument("--sigma-pose", type=float, nargs="+", default=[0.1, 0.03, 0.01])
+    ap.add_argument("--sigma-transl-m", type=float, default=0.001)
     args = ap.parse_args()
 
     from hands.data.cache import MEMORY
@@ -82,17 +92,28 @@ def main() -> None:
     print(f"  annotations found  {m['annotations']} / {len(frames) * args.n}   ({wall:.2f} s wall)")
     print(f"  annotations/s      {m['annotations_per_s']:.2f}")
     print(f"  proposals          {m['proposals']}, accepted {m['accepted']}, rate {m['acceptance_rate']:.3f}")
-    print(f"  rejected by        {m['rejected']}  (no occluded point on the sphere: {m['no_candidate']})")
-    acc, tot, sec = naive_sampler(
-        frames, model, _config(cfg), max(m["proposals"], 1000), args.sigma_pose, args.sigma_transl_m
+    acc_slots = ann.accepted.copy()
+    acc_slots[:, 0] = False
+    mv = np.concatenate(
+        [spread(ann.joints3d[i][acc_slots[i]].astype(np.float64), frames.joints3d[i]) for i in range(len(frames))]
     )
-    rate = acc / tot
+    dz = 1e3 * np.abs(ann.transl[..., 2] - frames.transl[:, None, :, 2])[acc_slots].max(1)
     print(
-        f"naive Gaussian noise (sigma {args.sigma_pose} rad, {1e3 * args.sigma_transl_m:.0f} mm): "
-        f"{acc} / {tot} accepted, rate {rate:.4f}, {tot / sec:.0f} proposals/s"
+        f"  median articulation change {np.median(mv):.1f} mm (largest root-relative joint move), "
+        f"depth change {np.median(dz):.1f} mm"
     )
-    ratio = (m["acceptance_rate"] / rate) if rate > 0 else float("inf")
-    print(f"acceptance-rate ratio MultiHands / naive: {ratio:.1f}x")
+    print(f"  rejected by        {m['rejected']}  (no occluded point on the sphere: {m['no_candidate']})")
+    for sigma in args.sigma_pose:
+        acc, tot, sec, mv = naive_sampler(
+            frames, model, _config(cfg), max(m["proposals"], 1000), sigma, args.sigma_transl_m
+        )
+        rate = acc / tot
+        ratio = f"{m['acceptance_rate'] / rate:.2f}x" if rate > 0 else f"> {m['acceptance_rate'] * tot:.0f}x"
+        print(
+            f"naive Gaussian noise (sigma {sigma} rad, {1e3 * args.sigma_transl_m:.1f} mm): {acc} / {tot} accepted, "
+            f"rate {rate:.5f}, {tot / sec:.0f} proposals/s; MultiHands' acceptance rate / naive: {ratio}; "
+            f"median articulation change {np.median(mv) if len(mv) else float('nan'):.1f} mm"
+        )
 
 
 if __name__ == "__main__":

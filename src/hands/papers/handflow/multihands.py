@@ -586,7 +586,10 @@ def _articulate(scene: _Scene, img: Any, state: dict, rng: np.random.Generator, 
         gm = a[ar, m, :3, :3]
         centre = cur - w[:, None] * (gm @ (x_rest - scene.rest_joints[img, hand, m])[..., None])[..., 0]
         radius = (cur - centre).norm(dim=-1)
-        q, found = _sample_joint(scene, img, hand, centre, radius, cur, rng)
+        sub = ar[step]  # only the chains that move this joint cast rays
+        q = cur.clone()
+        found = torch.zeros(b, dtype=torch.bool)
+        q[sub], found[sub] = _sample_joint(scene, img[sub], hand[sub], centre[sub], radius[sub], cur[sub], rng)
         failed |= step & ~found
         do = step & found
         delta = _rotation_between(cur - centre, q - centre)
