@@ -126,6 +126,17 @@ _BUILTIN: tuple[Paper, ...] = (
         curves="hands.papers.rgb2hands.config:CURVES",
         ranges="hands.papers.rgb2hands.config:RANGES",
     ),
+    Paper(
+        name="handflow",
+        chapter=6,
+        title=THESIS_PAPERS["handflow"][1],
+        tables=("6.1", "6.2", "6.3", "A.1"),
+        run_row="hands.papers.handflow.experiment:run_row",
+        defaults="hands.papers.handflow.config:DEFAULTS",
+        metrics="hands.papers.handflow.config:METRICS",
+        curves="hands.papers.handflow.config:CURVES",
+        ranges="hands.papers.handflow.config:RANGES",
+    ),
 )
 
 _registry: dict[str, Paper] | None = None

@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from hands.harness.sharing import shared_model
+from hands.papers.sharing import shared_model
 from hands.papers.rgb2hands import evaluate as ev
 
 __all__ = ["run_row"]
