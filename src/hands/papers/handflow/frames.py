@@ -103,6 +103,29 @@ class HandFlowFrames:
     def __len__(self) -> int:
         return len(self.rgb)
 
+    @staticmethod
+    def zeros(n: int, px: int, n_betas: int = 10) -> dict[str, np.ndarray]:
+        """Zero-filled arrays of every field for ``n`` crops of ``px`` pixels (``valid`` all False), to fill in
+        and pass as ``HandFlowFrames(**arrays, meta=...)``."""
+        return {
+            "rgb": np.zeros((n, px, px, 3), np.uint8),
+            "K": np.zeros((n, 3, 3), np.float32),
+            "world_from_camera": np.zeros((n, 4, 4), np.float32),
+            "betas": np.zeros((n, 2, n_betas), np.float32),
+            "global_orient": np.zeros((n, 2, 3), np.float32),
+            "pose": np.zeros((n, 2, 45), np.float32),
+            "transl": np.zeros((n, 2, 3), np.float32),
+            "joints3d": np.zeros((n, 2, 21, 3), np.float32),
+            "joints2d": np.zeros((n, 2, 21, 2), np.float32),
+            "visible": np.zeros((n, 2, 21), bool),
+            "valid": np.zeros((n, 2, 21), bool),
+            "depth": np.zeros((n, px, px), np.float32),
+            "seg": np.zeros((n, px, px), np.uint8),
+            "frame": np.zeros(n, np.int64),
+            "view": np.zeros(n, np.int64),
+            "sequence": np.zeros(n, np.int64),
+        }
+
     @property
     def image_px(self) -> int:
         return int(self.rgb.shape[1])

@@ -220,24 +220,7 @@ def read_interhand(
     kp_order = list(KP21_FROM_INTERHAND)
     n = len(anns)
     n_betas = int(model.n_betas)
-    out = {
-        "rgb": np.zeros((n, px, px, 3), np.uint8),
-        "K": np.zeros((n, 3, 3), np.float32),
-        "world_from_camera": np.zeros((n, 4, 4), np.float32),
-        "betas": np.zeros((n, 2, n_betas), np.float32),
-        "global_orient": np.zeros((n, 2, 3), np.float32),
-        "pose": np.zeros((n, 2, 45), np.float32),
-        "transl": np.zeros((n, 2, 3), np.float32),
-        "joints3d": np.zeros((n, 2, 21, 3), np.float32),
-        "joints2d": np.zeros((n, 2, 21, 2), np.float32),
-        "visible": np.zeros((n, 2, 21), bool),
-        "valid": np.zeros((n, 2, 21), bool),
-        "depth": np.zeros((n, px, px), np.float32),
-        "seg": np.zeros((n, px, px), np.uint8),
-        "frame": np.zeros(n, np.int64),
-        "view": np.zeros(n, np.int64),
-        "sequence": np.zeros(n, np.int64),
-    }
+    out = HandFlowFrames.zeros(n, px, n_betas)
     params_valid = np.zeros((n, 2), bool)
     frame_ids: dict[tuple[str, int], int] = {}
     seq_ids: dict[tuple[str, str], int] = {}

@@ -45,6 +45,7 @@ from typing import Any
 import torch
 from torch import Tensor
 
+from hands.papers.handflow.config import LOSS as CONFIG_LOSS
 from hands.papers.handflow.psi import PSI_DIM, joints_from_psi, split_psi
 
 __all__ = [
@@ -66,13 +67,7 @@ __all__ = [
 TERMS = ("nll", "detmag", "psi", "j3d", "j2d", "theta", "kl")
 #: A.7's weights (+ the VAE baseline's KL weight of A.10), the samples of 6.8 and where L_DetMag is evaluated
 LOSS_DEFAULTS: dict[str, Any] = {
-    "nll": 1e-3,
-    "detmag": 1e-3,
-    "psi": 1.25e-3,
-    "j3d": 1e2,
-    "j2d": 1e-1,
-    "theta": 1e-1,
-    "kl": 4e-4,
+    **CONFIG_LOSS,  # nll 1e-3, detmag 1e-3, psi 1.25e-3, j3d 1e2, j2d 1e-1, theta 1e-1, kl 4e-4 (config.py)
     "n_samples": 2,
     "detmag_at": "samples",
 }

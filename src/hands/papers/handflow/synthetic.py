@@ -388,24 +388,9 @@ def _render_sequence(
     arm_albedo = albedo[:, assets.palm_side < 0.2].mean(axis=(0, 1))
     wrist = rest_wrists(assets.model, motion.betas[None, ::-1])[0]  # (2, 3) right, left
 
-    out = {
-        "rgb": np.zeros((n, px, px, 3), np.uint8),
-        "K": np.zeros((n, 3, 3), np.float32),
-        "world_from_camera": np.zeros((n, 4, 4), np.float32),
-        "betas": np.zeros((n, 2, motion.betas.shape[-1]), np.float32),
-        "global_orient": np.zeros((n, 2, 3), np.float32),
-        "pose": np.zeros((n, 2, 45), np.float32),
-        "transl": np.zeros((n, 2, 3), np.float32),
-        "joints3d": np.zeros((n, 2, 21, 3), np.float32),
-        "joints2d": np.zeros((n, 2, 21, 2), np.float32),
-        "visible": np.zeros((n, 2, 21), bool),
-        "valid": np.ones((n, 2, 21), bool),
-        "depth": np.zeros((n, px, px), np.float32),
-        "seg": np.zeros((n, px, px), np.uint8),
-        "frame": np.zeros(n, np.int64),
-        "view": np.zeros(n, np.int64),
-        "sequence": np.full(n, sequence_id, np.int64),
-    }
+    out = HandFlowFrames.zeros(n, px, motion.betas.shape[-1])
+    out["valid"][:] = True
+    out["sequence"][:] = sequence_id
     faces = (assets.faces[0], assets.faces[1])
     for t in range(t_frames):
         near = nearest_vertex_distance(
