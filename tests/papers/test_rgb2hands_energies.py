@@ -291,3 +291,5 @@ def test_sample_bilinear_reads_the_last_row_and_column_in_float32():
     got = sample_bilinear(img, uv)[0, 0]
     want = torch.tensor([63 * 64 + 63, 63 * 64 + 63, 63 * 64, 63, 20.25 * 64 + 10.5, 0.0])
     assert torch.allclose(got, want)
+    bad = sample_bilinear(img, torch.tensor([[[[float("nan"), 3.0], [2.0, float("inf")], [1.0, 1.0]]]]))[0, 0]
+    assert torch.isnan(bad[:2]).all() and float(bad[2]) == 65.0

@@ -68,6 +68,22 @@ def test_track_sequences_solves_sequences_independently(model):
     assert not np.allclose(both[0].keypoints3d[:2], both[1].keypoints3d)
 
 
+def test_a_sequence_whose_start_cannot_be_evaluated_is_reinitialised_not_fatal(model):
+    """One sequence of a batch starting from parameters whose energy is not finite (NaN) used to stop the whole
+    batch (``lm.solve: residual_fn is not finite at x0``, seen once in the full profile without the temporal term):
+    it is re-initialised from its frame like a first frame, and the other sequence is solved as if alone."""
+    cfg = F.FitterConfig(iterations=3)
+    cam, _, a0, t0 = _sequence(model, 0, 2)
+    _, _, a1, t1 = _sequence(model, 1, 2)
+    tracker = F.Tracker(model, cfg)
+    bad = t1.copy()
+    bad[-6:] = 1e30  # both hands 1e30 m away: the squared residuals overflow float32 (inf energy at the start)
+    both = F.track_sequences([a0, a1], cam.K, cfg, model, inits=[t0, bad], tracker=tracker)
+    assert all(np.isfinite(r.keypoints3d).all() and np.isfinite(r.energy).all() for r in both)
+    alone = F.track_sequences([a0], cam.K, cfg, model, inits=[t0], tracker=tracker)[0]
+    np.testing.assert_allclose(both[0].keypoints3d, alone.keypoints3d, atol=2e-4)
+
+
 def test_every_term_switches_its_residuals(model):
     cam, mo, arr, truth = _sequence(model, 0, 1)
     cfg = F.FitterConfig()

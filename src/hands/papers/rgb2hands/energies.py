@@ -495,10 +495,12 @@ def sample_bilinear(img: Tensor, uv: Tensor) -> Tensor:
 
     The cell's corner is clamped as an integer to ``[0, W - 2] x [0, H - 2]`` (a float margin such as
     ``W - 1.000001`` rounds back to ``W - 1`` in float32 and then reads past the last row); a point on the last
-    row or column gets fraction 1 in its cell, the same value."""
+    row or column gets fraction 1 in its cell, the same value. A non-finite point reads NaN (so the energy says
+    so) instead of indexing with ``floor(NaN)``."""
     b, c, h, w = img.shape
-    u = uv[..., 0].clamp(0.0, w - 1.0)
-    v = uv[..., 1].clamp(0.0, h - 1.0)
+    bad = ~(torch.isfinite(uv[..., 0]) & torch.isfinite(uv[..., 1]))  # NaN / inf points: NaN out, never an index
+    u = torch.where(bad, torch.zeros_like(uv[..., 0]), uv[..., 0]).clamp(0.0, w - 1.0)
+    v = torch.where(bad, torch.zeros_like(uv[..., 1]), uv[..., 1]).clamp(0.0, h - 1.0)
     u0 = torch.floor(u).clamp(max=w - 2).detach()
     v0 = torch.floor(v).clamp(max=h - 2).detach()
     fu, fv = u - u0, v - v0
@@ -508,7 +510,8 @@ def sample_bilinear(img: Tensor, uv: Tensor) -> Tensor:
     def g(off):
         return torch.gather(flat, 2, i0 + off).reshape(u.shape)
 
-    return (1 - fv) * ((1 - fu) * g(0) + fu * g(1)) + fv * ((1 - fu) * g(w) + fu * g(w + 1))
+    out = (1 - fv) * ((1 - fu) * g(0) + fu * g(1)) + fv * ((1 - fu) * g(w) + fu * g(w + 1))
+    return torch.where(bad, torch.full_like(out, float("nan")), out)
 
 
 def phi_dense(uv: Tensor, obs: Observations, vidx: Tensor, tw: TermWeights, active: Tensor | None = None) -> Tensor:

@@ -642,6 +642,33 @@ def _check_k(K) -> np.ndarray:
     return k
 
 
+def _solve_guarded(
+    tr: Tracker, x0: Tensor, obs: Observations, k: np.ndarray, prev_t: Tensor | None, cfg: FitterConfig
+) -> tuple[Tensor, Tensor]:
+    """:meth:`Tracker.solve_frame` on the batch; if the energy is not finite at the start of some sequence (its
+    previous estimate cannot be evaluated on this frame's observations, seen once without the temporal term), those
+    sequences are solved one at a time and a sequence that still cannot start is re-initialised from this frame
+    (:meth:`Tracker.initialise`, as on a first frame) — the spirit of the automatic recovery of A.6."""
+    try:
+        return tr.solve_frame(x0, obs, k, prev_t, cfg)
+    except ValueError as e:
+        if "not finite at x0" not in str(e):
+            raise
+    xs, es = [], []
+    for j in range(len(x0)):
+        one = obs.take(slice(j, j + 1))
+        prev = None if prev_t is None else prev_t[j : j + 1]
+        try:
+            x, en = tr.solve_frame(x0[j : j + 1], one, k, prev, cfg)
+        except ValueError as e:
+            if "not finite at x0" not in str(e):
+                raise
+            x, en = tr.solve_frame(tr.initialise(one, k), one, k, None, cfg)
+        xs.append(x)
+        es.append(en)
+    return torch.cat(xs), torch.cat(es)
+
+
 def track_sequences(
     net_outs: list,
     K,
@@ -708,7 +735,7 @@ def track_sequences(
         else:
             x0 = torch.stack([xs[s][t - 1] for s in live])
             prev_t = x0.clone()
-        x, e = tr.solve_frame(x0, obs, k, prev_t, cfg)
+        x, e = _solve_guarded(tr, x0, obs, k, prev_t, cfg)
         ms = 1e3 * (time.perf_counter() - tic) / len(live)
         for j, s in enumerate(live):
             xs[s][t] = x[j]
