@@ -26,8 +26,8 @@ from typing import Any
 
 import numpy as np
 
-from hands.papers.sharing import shared_model
 from hands.papers.rgb2hands import evaluate as ev
+from hands.papers.sharing import shared_model
 
 __all__ = ["run_row"]
 
