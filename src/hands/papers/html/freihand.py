@@ -210,7 +210,7 @@ def _focal_pp(K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def _posed(model: Any, betas: np.ndarray, pose: np.ndarray, global_orient: np.ndarray) -> tuple:
     import torch
 
-    t = lambda a: torch.as_tensor(np.asarray(a, np.float64))  # noqa: E731
+    t = lambda a: torch.tensor(np.asarray(a, np.float64))  # noqa: E731 (a copy: inputs may be read-only)
     with torch.no_grad():
         out = model(betas=t(betas), pose=t(pose), global_orient=t(global_orient))
     return out.keypoints.double().numpy(), out.vertices.double().numpy()
@@ -251,7 +251,7 @@ def mano_to_mesh(mano: Any, K: Any, hand_model: Any = "builtin") -> tuple[np.nda
     model = _resolve_model(hand_model)
     p = mano_to_params(mano, K, model)
     with torch.no_grad():
-        out = model(**{k: torch.as_tensor(v) for k, v in p.items()})
+        out = model(**{k: torch.tensor(v) for k, v in p.items()})
     return out.keypoints.double().numpy(), out.vertices.double().numpy()
 
 
@@ -335,19 +335,17 @@ def _place(
     K = np.array([[f, 0.0, c[0]], [0.0, f, c[1]], [0.0, 0.0, 1.0]])
     target_uv = (px - 1) / 2.0 + rng.uniform(-CENTRE_JITTER, CENTRE_JITTER, 2) * px
     z = rng.uniform(*DEPTH_M)
+    rotvec = _random_rotvec(rng)
     for attempt in range(MAX_PLACEMENTS):
-        rotvec = _random_rotvec(rng) if attempt < MAX_PLACEMENTS // 2 else rotvec
+        if 0 < attempt < MAX_PLACEMENTS // 2:
+            rotvec = _random_rotvec(rng)  # a new orientation
         R = Rotation.from_rotvec(rotvec).as_matrix()
         kp = (kp0 - wrist) @ R.T + wrist  # the model's global rotation acts about the wrist (MANO joint 0)
         root = np.array([(target_uv[0] - c[0]) * z / f, (target_uv[1] - c[1]) * z / f, z])
         transl = root - kp[ROOT_KEYPOINT]
         xyz = kp + transl
         uv = xyz[:, :2] / xyz[:, 2:3] * f + c
-        if (
-            np.all(xyz[:, 2] > 0.05)
-            and np.all(uv >= KEYPOINT_MARGIN_PX)
-            and np.all(uv <= px - 1 - KEYPOINT_MARGIN_PX)
-        ):
+        if np.all(xyz[:, 2] > 0.05) and np.all(uv >= KEYPOINT_MARGIN_PX) and np.all(uv <= px - 1 - KEYPOINT_MARGIN_PX):
             break
         if attempt >= MAX_PLACEMENTS // 2:
             z *= 1.15  # keep the last orientation, move the hand away until it fits
@@ -552,15 +550,18 @@ def read_freihand(folder: str | Path, split: str = "training", limit: int | None
         p = root / split / "rgb" / f"{i:08d}.jpg"
         img = _image(p, grey=False)
         if rgb and img.shape != rgb[0].shape:
-            raise DataError(f"{p}: image of {img.shape[1]} x {img.shape[0]} px, the first one is "
-                            f"{rgb[0].shape[1]} x {rgb[0].shape[0]}")
+            raise DataError(
+                f"{p}: image of {img.shape[1]} x {img.shape[0]} px, the first one is "
+                f"{rgb[0].shape[1]} x {rgb[0].shape[0]}"
+            )
         rgb.append(img)
         if with_mask:
             pm = mask_dir / f"{i:08d}.jpg"
             m = _image(pm, grey=True)
             if m.shape != img.shape[:2]:
-                raise DataError(f"{pm}: mask of {m.shape[1]} x {m.shape[0]} px, its image is "
-                                f"{img.shape[1]} x {img.shape[0]}")
+                raise DataError(
+                    f"{pm}: mask of {m.shape[1]} x {m.shape[0]} px, its image is {img.shape[1]} x {img.shape[0]}"
+                )
             masks.append(m > 127)
     return FreiSet(
         rgb=np.stack(rgb).astype(np.uint8),
