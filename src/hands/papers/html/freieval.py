@@ -192,8 +192,8 @@ def freihand_scores(pred_xyz: Any, pred_verts: Any, gt_xyz: Any, gt_verts: Any) 
     Example:
         >>> gt = np.random.default_rng(0).normal(size=(2, 21, 3)) * 0.05
         >>> s = freihand_scores(2.0 * gt + 0.1, 2.0 * gt + 0.1, gt, gt)  # a similar copy: zero aligned error
-        >>> round(s["kp_error_cm"], 6), s["kp_auc"], s["f_at_5mm"]
-        (0.0, 1.0, 1.0)
+        >>> round(s["kp_error_cm"], 6), round(s["kp_auc"], 3), s["f_at_5mm"]  # AUC: ~1e-9 m misses only t = 0
+        (0.0, 0.995, 1.0)
     """
     from hands.metrics.surface import f_score
 

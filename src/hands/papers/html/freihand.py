@@ -47,6 +47,10 @@ key        tiny   smoke  full
 image_px   32     64     224
 n_samples  8      96     2048
 =========  =====  =====  =====
+
+Measured (``benchmarks/bench_html_freihand.py``, CPU time of the process, one thread, shared 2-core machine):
+5.7 / 34 ms per image at 64 / 224 px (one bare ``render_buffers`` call: 0.85 / 5.0 ms); the masks cover ~10-20 %
+of the image at these settings. ``full`` (2,048 images at 224 px) holds 308 MB of RGB in memory.
 """
 
 from __future__ import annotations
