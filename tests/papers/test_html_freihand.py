@@ -139,6 +139,8 @@ def test_reader_errors(frei, tmp_path):
     _one_line_data_error(lambda: read_freihand(root), "training_verts.json", "1 entries")
     (root / "training_xyz.json").write_text(json.dumps(frei.xyz[:2, :20].tolist()))
     _one_line_data_error(lambda: read_freihand(root), "training_xyz.json", "21 x 3")
+    (root / "training_mano.json").write_text(json.dumps([[frei.mano[0].tolist()], [frei.mano[1, :60].tolist()]]))
+    _one_line_data_error(lambda: read_freihand(root), "training_mano.json", "MANO vectors")
     (root / "training_K.json").unlink()
     _one_line_data_error(lambda: read_freihand(root), "training_K.json", "missing")
     root = write_freihand_fixture(tmp_path / "fh2", frei.subset(slice(0, 2)))

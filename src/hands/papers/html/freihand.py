@@ -538,7 +538,9 @@ def read_freihand(folder: str | Path, split: str = "training", limit: int | None
     paths = {k: root / f"{split}_{k}.json" for k in ("K", "mano", "xyz", "verts")}
     K = _stack(_json(paths["K"]), paths["K"], (3, 3), "3 x 3 intrinsics")
     mano = _json(paths["mano"])
-    mano = _stack(mano, paths["mano"], (1, MANO_DIM) if np.ndim(mano) == 3 else (MANO_DIM,), "MANO vectors")
+    nested = isinstance(mano, list) and bool(mano) and isinstance(mano[0], list) and bool(mano[0])
+    nested = nested and isinstance(mano[0][0], list)  # FreiHAND's entries are 1 x 61; plain 61-lists also pass
+    mano = _stack(mano, paths["mano"], (1, MANO_DIM) if nested else (MANO_DIM,), "MANO vectors")
     mano = mano.reshape(-1, MANO_DIM)
     xyz = _stack(_json(paths["xyz"]), paths["xyz"], (21, 3), "keypoint sets")
     verts = _stack(_json(paths["verts"]), paths["verts"], (None, 3), "vertex sets")
