@@ -1,33 +1,32 @@
 """Benchmark: MultiHands generation rate (annotations/s) and acceptance, vs a naive Gaussian-noise rejection sampler.
 
 MultiHands (:func:`hands.papers.handflow.multihands.make_annotations`, thesis defaults: 100 iterations per
-annotation) on a few two-hand crops of the chapter-5 motion generator (rendered by the tests' frame helper until the
-chapter-6 data generator is used here). The baseline, measured in the same run, is the naive sampler A.8 warns
-against: Gaussian noise on every articulation angle of both hands (``--sigma-pose`` rad; 0.1, 0.03, 0.01) and on
-both translations (``--sigma-transl-m``, 1 mm), each proposal checked against the same four plausibility criteria,
-as many proposals as MultiHands made. Besides the acceptance rates it prints how far the accepted annotations are
-from the ground truth (the largest root-relative joint move, mm): a tiny sigma is accepted often and changes little.
+annotation) on a few crops of the chapter-6 synthetic data (:func:`hands.papers.handflow.synthetic.make_frames`).
+The baseline, measured in the same run, is the naive sampler A.8 warns against: Gaussian noise on every
+articulation angle of both hands (``--sigma-pose`` rad; 0.1, 0.03, 0.01) and on both translations
+(``--sigma-transl-m``, 1 mm), each proposal checked against the same four plausibility criteria, as many proposals
+as MultiHands made. Besides the acceptance rates it prints how far the accepted annotations are from the ground
+truth (the largest root-relative joint move, mm): a tiny sigma is accepted often and changes little.
 
-    python benchmarks/bench_handflow_multihands.py [--images 4] [--n 20] [--px 64] [--iterations 100]
+    python benchmarks/bench_handflow_multihands.py [--sequences 2] [--frames 2] [--views 2] [--n 20] [--px 64]
 """
 
 from __future__ import annotations
 
 import argparse
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import torch
 
 
-def load_frames(n_images: int, px: int):
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "papers"))
-    from handflow_multihands_frames import motion_frames, two_hand_model
+def load_frames(sequences: int, frames: int, views: int, px: int):
+    """The chapter-6 synthetic training split (:func:`hands.papers.handflow.synthetic.make_frames`) and the model."""
+    from hands.models.two_hands import TwoHandModel
+    from hands.papers.handflow.synthetic import make_frames
 
-    frames = tuple(range(0, 8 * n_images, 8))
-    return motion_frames(seed=3, frames=frames, image_px=px), two_hand_model()
+    cfg = {"image_px": px, "n_train_sequences": sequences, "frames_per_sequence": frames, "n_views": views}
+    return make_frames(cfg)["train"], TwoHandModel(dtype=torch.float64)
 
 
 def naive_sampler(frames, model, cfg, n_proposals: int, sigma_pose: float, sigma_transl_m: float, seed: int = 0):
@@ -70,7 +69,9 @@ def spread(joints: np.ndarray, gt: np.ndarray) -> np.ndarray:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--images", type=int, default=4)
+    ap.add_argument("--sequences", type=int, default=2)
+    ap.add_argument("--frames", type=int, default=2)
+    ap.add_argument("--views", type=int, default=2)
     ap.add_argument("--n", type=int, default=20)
     ap.add_argument("--px", type=int, default=64)
     ap.add_argument("--iterations", type=int, default=100)
@@ -81,7 +82,7 @@ def main() -> None:
     from hands.data.cache import MEMORY
     from hands.papers.handflow.multihands import _config, make_annotations
 
-    frames, model = load_frames(args.images, args.px)
+    frames, model = load_frames(args.sequences, args.frames, args.views, args.px)
     cfg = {"iterations": args.iterations}
     MEMORY.clear()
     t = time.perf_counter()

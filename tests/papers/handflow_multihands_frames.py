@@ -1,9 +1,9 @@
-"""Small real HandFlowFrames for the MultiHands tests and benchmark (until the chapter-6 data generator lands).
+"""Hand-made HandFlowFrames for the MultiHands tests (a pose the chapter-6 generator does not make: no occlusion).
 
-Two-hand poses of :func:`hands.data.motion.generate_motion` (or a hand-made pose), hand axis flipped from the model's
-``(left, right)`` to chapter 6's ``(right, left)``, seen by a square crop camera around both hands (the default
-scene camera's focal length scaled to the crop), rendered with :func:`hands.render.two_hands.render_two_hands`;
-``visible`` is the complement of chapter 5's ``occluded`` label (:func:`hands.papers.rgb2hands.synthetic.frame_labels`).
+Two-hand parameters in chapter 6's hand axis ``(right, left)`` (flipped to the model's ``(left, right)`` to pose),
+seen by a square crop camera around both hands (the default scene camera's focal length scaled to the crop),
+rendered with :func:`hands.render.two_hands.render_two_hands`; ``visible`` is the complement of chapter 5's
+``occluded`` label (:func:`hands.papers.rgb2hands.synthetic.frame_labels`).
 """
 
 from __future__ import annotations
@@ -83,22 +83,6 @@ def frames_from_params(
         sequence=np.zeros(f, dtype=np.int64),
         meta={"source": "tests/papers/handflow_multihands_frames.py"},
     )
-
-
-def motion_frames(seed: int = 0, frames: tuple[int, ...] = (0, 10), image_px: int = 32, regime: str = "rgb2hands"):
-    """Frames ``frames`` of one motion sequence as :class:`HandFlowFrames` (float32 parameters, re-posed)."""
-    from hands.data.motion import MotionConfig, generate_motion
-
-    m = generate_motion(seed, MotionConfig(regime=regime, n_frames=max(frames) + 1))
-    idx = list(frames)
-    params = {
-        "betas": np.repeat(m.betas[None], len(idx), 0),
-        "global_orient": m.global_orient[idx],
-        "pose": m.pose[idx],
-        "transl": m.transl[idx],
-    }
-    # chapter 6's hand axis; float32 parameters (the contract's dtype) re-posed, so joints3d matches them
-    return frames_from_params(**{k: v[:, ::-1].astype(np.float32) for k, v in params.items()}, image_px=image_px)
 
 
 # Right hand "palm to the camera, fingers up" (hands.data.motion's _R0), the left one mirrored.

@@ -11,7 +11,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).parent))
 
-from handflow_multihands_frames import motion_frames, open_hands_frames, two_hand_model  # noqa: E402
+from handflow_multihands_frames import open_hands_frames, two_hand_model  # noqa: E402
 
 from hands.data.cache import MEMORY  # noqa: E402
 from hands.models.builtin.pose import pose_pca, sample_poses  # noqa: E402
@@ -25,6 +25,7 @@ from hands.papers.handflow.multihands import (  # noqa: E402
     make_annotations,
     pixel_threshold,
 )
+from hands.papers.handflow.synthetic import make_frames  # noqa: E402
 
 N_ANN = 6
 CONFIG = {"iterations": 25}
@@ -32,7 +33,9 @@ CONFIG = {"iterations": 25}
 
 @pytest.fixture(scope="module")
 def frames():
-    return motion_frames(seed=0, frames=(0, 5), image_px=32)
+    """The chapter-6 synthetic data at its tiny size: 1 sequence x 2 frames x 2 views, 32 px."""
+    tiny = {"image_px": 32, "n_train_sequences": 1, "n_test_sequences": 1, "frames_per_sequence": 2, "n_views": 2}
+    return make_frames(tiny)["train"]
 
 
 @pytest.fixture(scope="module")

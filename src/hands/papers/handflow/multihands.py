@@ -58,8 +58,9 @@ Conventions and choices:
   slot 0 with ``accepted`` False. An image with no movable finger only gets translation changes.
 * ``meta``: ``proposals`` (articulation proposals, including those for which ``sample_joint`` found no point),
   ``accepted`` (accepted proposals), ``acceptance_rate``, ``no_candidate``, ``rejected`` (per criterion, a
-  proposal can fail several), ``translation_fallbacks``, ``images_without_movable_finger``, ``gt_implausible``,
-  ``annotations`` (accepted slots beyond slot 0), ``seconds``, ``annotations_per_s``, ``pixel_threshold_px``.
+  proposal can fail several), ``translation_fallbacks``, ``images_without_movable_finger``, ``gt_implausible``
+  (crops whose ground truth fails criterion 3), ``gt_log_likelihood_min_mean``, ``annotations`` (accepted slots
+  beyond slot 0), ``seconds``, ``annotations_per_s``, ``pixel_threshold_px``, ``config``, ``fingerprint``.
 
 Example:
     >>> sorted(MULTIHANDS_DEFAULTS)[:3]
@@ -217,7 +218,7 @@ def _build_scene(frames: HandFlowFrames, model: Any, cfg: dict) -> _Scene:
     parents = tuple(int(p) for p in model.right.parents)
     if tuple(int(p) for p in model.left.parents) != parents:
         raise ValueError("multihands: the left and right hand models have different kinematic trees")
-    betas = torch.as_tensor(np.asarray(frames.betas), dtype=dt)
+    betas = torch.tensor(np.asarray(frames.betas), dtype=dt)
     n, _, k = betas.shape
     if k > model.n_betas:
         raise ValueError(f"multihands: frames have {k} shape coefficients, the hand model {model.n_betas}")
@@ -236,16 +237,16 @@ def _build_scene(frames: HandFlowFrames, model: Any, cfg: dict) -> _Scene:
         raise ValueError("multihands: the two hands have different numbers of collision spheres")
     aa0 = torch.cat(
         [
-            torch.as_tensor(np.asarray(frames.global_orient), dtype=dt)[:, :, None],
-            torch.as_tensor(np.asarray(frames.pose), dtype=dt).reshape(n, 2, 15, 3),
+            torch.tensor(np.asarray(frames.global_orient), dtype=dt)[:, :, None],
+            torch.tensor(np.asarray(frames.pose), dtype=dt).reshape(n, 2, 15, 3),
         ],
         dim=2,
     )
-    K = torch.as_tensor(np.asarray(frames.K), dtype=dt)
-    j3d = torch.as_tensor(np.asarray(frames.joints3d), dtype=dt)
+    K = torch.tensor(np.asarray(frames.K), dtype=dt)
+    j3d = torch.tensor(np.asarray(frames.joints3d), dtype=dt)
     ref2d = project(j3d, K[:, None, None])
-    depth = torch.as_tensor(np.asarray(frames.depth), dtype=dt)
-    seg = torch.as_tensor(np.asarray(frames.seg), dtype=torch.long)
+    depth = torch.tensor(np.asarray(frames.depth), dtype=dt)
+    seg = torch.tensor(np.asarray(frames.seg), dtype=torch.long)
     comps, mean, var = pose_prior(int(cfg["pca_samples"]), int(cfg["pca_seed"]))
     mirror = torch.tensor(np.tile([1.0, -1.0, -1.0], 15), dtype=dt)
     kp_idx = [j if j >= 0 else 16 + TIP_KP21.index(kk) for kk, j in enumerate(KP21_FROM_MANO16)]
@@ -261,7 +262,7 @@ def _build_scene(frames: HandFlowFrames, model: Any, cfg: dict) -> _Scene:
         sphere_joints=torch.stack([s.joints for s in spheres]),
         rot0=axis_angle_to_matrix(aa0),
         aa0=aa0,
-        transl0=torch.as_tensor(np.asarray(frames.transl), dtype=dt),
+        transl0=torch.tensor(np.asarray(frames.transl), dtype=dt),
         depth=depth,
         seg=seg,
         ref2d=ref2d,
@@ -288,8 +289,8 @@ def _build_scene(frames: HandFlowFrames, model: Any, cfg: dict) -> _Scene:
         )
     hand_b = torch.arange(2)[None, :, None].expand(n, 2, 21)
     occl = _occluded(scene, torch.arange(n)[:, None, None].expand(n, 2, 21), hand_b, j3d)
-    valid = torch.as_tensor(np.asarray(frames.valid), dtype=torch.bool)
-    scene.occluded = occl & ~torch.as_tensor(np.asarray(frames.visible), dtype=torch.bool)
+    valid = torch.tensor(np.asarray(frames.valid), dtype=torch.bool)
+    scene.occluded = occl & ~torch.tensor(np.asarray(frames.visible), dtype=torch.bool)
     scene.fixed = valid & ~scene.occluded
     for s in (4, 3, 2):  # the first offset s whose keypoints s..4 of the finger are all occluded
         idx = torch.arange(5)[:, None] * 4 + torch.arange(s, 5)[None]  # (5, 5 - s)
@@ -731,6 +732,7 @@ def _generate(frames: HandFlowFrames, n: int, cfg: dict, model: Any, seed: int) 
         hand = torch.arange(2).repeat(m)
         ll0 = _log_likelihood(scene, hand, scene.aa0[:, :, 1:].flatten(2).reshape(2 * m, 45)).reshape(m, 2)
         gt_bad = int((ll0 < cfg["log_likelihood_min"]).any(1).sum())
+        gt_ll = [float(ll0.min()), float(ll0.mean())] if m else [None, None]
     seconds = time.perf_counter() - t0
     n_ann = int(out["accepted"][:, 1:].sum())
     meta = {
@@ -745,6 +747,7 @@ def _generate(frames: HandFlowFrames, n: int, cfg: dict, model: Any, seed: int) 
         "acceptance_rate": counts["accepted"] / counts["proposals"] if counts["proposals"] else None,
         "images_without_movable_finger": int((~(scene.start > 0).flatten(1).any(1)).sum()),
         "gt_implausible": gt_bad,
+        "gt_log_likelihood_min_mean": gt_ll,
         "annotations": n_ann,
         "seconds": seconds,
         "annotations_per_s": n_ann / seconds if seconds > 0 else None,
