@@ -75,6 +75,7 @@ def main() -> None:
     ap.add_argument("--n", type=int, default=20)
     ap.add_argument("--px", type=int, default=64)
     ap.add_argument("--iterations", type=int, default=100)
+    ap.add_argument("--chunk-chains", type=int, default=None)
     ap.add_argument("--sigma-pose", type=float, nargs="+", default=[0.1, 0.03, 0.01])
     ap.add_argument("--sigma-transl-m", type=float, default=0.001)
     args = ap.parse_args()
@@ -84,6 +85,8 @@ def main() -> None:
 
     frames, model = load_frames(args.sequences, args.frames, args.views, args.px)
     cfg = {"iterations": args.iterations}
+    if args.chunk_chains:
+        cfg["chunk_chains"] = args.chunk_chains
     MEMORY.clear()
     t = time.perf_counter()
     ann = make_annotations(frames, args.n, cfg, model, seed=0)
@@ -91,7 +94,7 @@ def main() -> None:
     m = ann.meta
     print(f"MultiHands: {len(frames)} crops of {args.px} px, {args.n} annotations each, {args.iterations} iterations")
     print(f"  annotations found  {m['annotations']} / {len(frames) * args.n}   ({wall:.2f} s wall)")
-    print(f"  annotations/s      {m['annotations_per_s']:.2f}")
+    print(f"  annotations/s      {m['annotations_per_s']:.2f} wall, {m['annotations_per_cpu_s']:.2f} per CPU second")
     print(f"  proposals          {m['proposals']}, accepted {m['accepted']}, rate {m['acceptance_rate']:.3f}")
     acc_slots = ann.accepted.copy()
     acc_slots[:, 0] = False

@@ -60,7 +60,8 @@ Conventions and choices:
   ``accepted`` (accepted proposals), ``acceptance_rate``, ``no_candidate``, ``rejected`` (per criterion, a
   proposal can fail several), ``translation_fallbacks``, ``images_without_movable_finger``, ``gt_implausible``
   (crops whose ground truth fails criterion 3), ``gt_log_likelihood_min_mean``, ``annotations`` (accepted slots
-  beyond slot 0), ``seconds``, ``annotations_per_s``, ``pixel_threshold_px``, ``config``, ``fingerprint``.
+  beyond slot 0), ``seconds`` / ``annotations_per_s`` (wall), ``cpu_seconds`` / ``annotations_per_cpu_s`` (this
+  process's CPU time: the figure to compare on a loaded machine), ``pixel_threshold_px``, ``config``, ``fingerprint``.
 
 Example:
     >>> sorted(MULTIHANDS_DEFAULTS)[:3]
@@ -694,7 +695,7 @@ _FIELDS = ("betas", "global_orient", "pose", "transl", "joints3d", "accepted")
 def _generate(frames: HandFlowFrames, n: int, cfg: dict, model: Any, seed: int) -> Annotations:
     import torch
 
-    t0 = time.perf_counter()
+    t0, c0_cpu = time.perf_counter(), time.process_time()
     with torch.no_grad():
         scene = _build_scene(frames, model, cfg)
         ranges, u = _depth_ranges(scene)
@@ -733,7 +734,7 @@ def _generate(frames: HandFlowFrames, n: int, cfg: dict, model: Any, seed: int) 
         ll0 = _log_likelihood(scene, hand, scene.aa0[:, :, 1:].flatten(2).reshape(2 * m, 45)).reshape(m, 2)
         gt_bad = int((ll0 < cfg["log_likelihood_min"]).any(1).sum())
         gt_ll = [float(ll0.min()), float(ll0.mean())] if m else [None, None]
-    seconds = time.perf_counter() - t0
+    seconds, cpu = time.perf_counter() - t0, time.process_time() - c0_cpu
     n_ann = int(out["accepted"][:, 1:].sum())
     meta = {
         "generator": "multihands",
@@ -751,6 +752,8 @@ def _generate(frames: HandFlowFrames, n: int, cfg: dict, model: Any, seed: int) 
         "annotations": n_ann,
         "seconds": seconds,
         "annotations_per_s": n_ann / seconds if seconds > 0 else None,
+        "cpu_seconds": cpu,
+        "annotations_per_cpu_s": n_ann / cpu if cpu > 0 else None,
     }
     for v in out.values():
         v.setflags(write=False)
