@@ -33,6 +33,7 @@ __all__ = [
     "AtlasMaps",
     "atlas_maps",
     "atlas_mask",
+    "push_pull",
     "rasterize_uv",
     "texel_faces",
     "texel_to_uv",
@@ -269,3 +270,53 @@ def texel_faces(S: int) -> tuple[np.ndarray, np.ndarray]:
     """
     m = atlas_maps(S)
     return m.face, m.bary
+
+
+def _upsample2(a: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """Bilinear 2x upsampling of ``(..., h, w, C)`` to ``(..., H, W, C)`` (texel centres, edges repeated)."""
+    for axis, n in ((-3, shape[0]), (-2, shape[1])):
+        prev = np.concatenate([np.take(a, [0], axis=axis), np.take(a, np.arange(a.shape[axis] - 1), axis=axis)], axis)
+        nxt = np.concatenate([np.take(a, np.arange(1, a.shape[axis]), axis=axis), np.take(a, [-1], axis=axis)], axis)
+        even, odd = 0.75 * a + 0.25 * prev, 0.75 * a + 0.25 * nxt
+        a = np.stack([even, odd], axis=axis).reshape(*a.shape[: axis % a.ndim], -1, *a.shape[axis % a.ndim + 1 :])
+        a = np.take(a, np.arange(n), axis=axis)
+    return a
+
+
+def push_pull(image: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """Fill the unset texels of images from the set ones (push-pull: a weighted pyramid, coarse fills fine).
+
+    Push: 2x2 weighted means with weights ``min(1, sum of the four weights)`` down to one texel. Pull: from
+    the coarsest level up, ``fine = w fine + (1 - w) up(coarse)`` (bilinear upsampling), so set texels keep
+    their value and holes get a smooth blend of their nearest set texels.
+
+    Args:
+        image: ``(..., H, W, C)`` float images.
+        valid: ``(..., H, W)`` bool (or weights in [0, 1]), the set texels.
+
+    Returns:
+        ``(..., H, W, C)`` float64, equal to ``image`` where ``valid`` is 1 (an image without any set texel
+        stays zero).
+    """
+    image = np.asarray(image, dtype=np.float64)
+    w = np.asarray(valid, dtype=np.float64)
+    if image.ndim < 3 or w.shape != image.shape[:-1]:
+        raise ValueError(
+            f"push_pull: image (..., H, W, C) and valid (..., H, W) expected, got {image.shape}, {w.shape}"
+        )
+    w = w[..., None]
+    stack = []
+    img = np.where(w > 0, image, 0.0)
+    while img.shape[-3] > 1 or img.shape[-2] > 1:
+        stack.append((img, w))
+        h, wd = img.shape[-3], img.shape[-2]
+        pad = [(0, 0)] * (img.ndim - 3) + [(0, h % 2), (0, wd % 2), (0, 0)]
+        iw, ww = np.pad(img * w, pad), np.pad(w, pad)
+        s_i = iw[..., 0::2, 0::2, :] + iw[..., 1::2, 0::2, :] + iw[..., 0::2, 1::2, :] + iw[..., 1::2, 1::2, :]
+        s_w = ww[..., 0::2, 0::2, :] + ww[..., 1::2, 0::2, :] + ww[..., 0::2, 1::2, :] + ww[..., 1::2, 1::2, :]
+        img = s_i / np.maximum(s_w, 1e-12)
+        w = np.minimum(s_w, 1.0)
+    out = img
+    for fine, fw in reversed(stack):
+        out = fw * fine + (1.0 - fw) * _upsample2(out, fine.shape[-3:-1])
+    return out
