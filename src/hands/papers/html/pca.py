@@ -139,7 +139,7 @@ class TexturePCA:
         return (np.linalg.pinv(a) @ b[..., None])[..., 0].astype(np.float32)
 
     def sample(self, n: int, rng: np.random.Generator, k: int | None = None) -> np.ndarray:
-        """``(n, k)`` coefficients drawn from the prior ``N(0, diag(stddev^2))`` (the first ``k`` components; rest 0)."""
+        """``(n, k)`` coefficients from the prior ``N(0, diag(stddev^2))`` (the first ``k`` components; the rest 0)."""
         k = self.k if k is None else int(k)
         alpha = np.zeros((n, self.k), dtype=np.float32)
         alpha[:, :k] = rng.standard_normal((n, k)) * self.stddev[:k]

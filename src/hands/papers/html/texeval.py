@@ -18,6 +18,7 @@ and the three channels of ``|t - t'|``, in texture units (colours in [0, 1]; mul
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -67,7 +68,8 @@ def generalization(x: np.ndarray, groups: Sequence[np.ndarray]) -> tuple[np.ndar
         for k in range(vt.shape[0]):
             recon += coef[:, k : k + 1] * vt[k]
             errs[g, k] = np.abs(test - recon).mean(axis=1)
-    with np.errstate(all="ignore"):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns past the rank
         return np.nanmean(errs, axis=0), np.nanstd(errs, axis=0)
 
 
