@@ -221,14 +221,24 @@ def test_texture_metrics_and_shading_removal(textures, tmp_path):
     assert (tmp_path / "fig.png").stat().st_size > 1000 and (tmp_path / "pcs.png").stat().st_size > 1000
 
 
-@pytest.mark.xfail(strict=False, reason="the thesis's claim (Fig. 7.6) does not hold on these synthetic scans")
-def test_shading_removal_improves_all_metrics(textures):
-    """Fig. 7.6: with shading removal, better compactness, generalization and specificity (the thesis's claim).
+def test_shading_removal_improves_compactness(textures):
+    """Fig. 7.6 (left): with shading removal the first components explain more of the variance."""
+    m = atlas_maps(S)
+    c = {sr: evaluate_texture_model(textures[sr], m.mask, n_samples=20)["compactness"] for sr in (True, False)}
+    assert (c[True][:5] > c[False][:5]).all()
 
-    Measured honestly on the synthetic scans (the generator is not tuned toward it): see the report.
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="Fig. 7.6's claim for generalization and specificity does not hold on the synthetic scans: the "
+    "shading-removed textures are brighter (MAD grows with the level) and their k = 1 reconstruction is worse",
+)
+def test_shading_removal_improves_generalization_and_specificity(textures):
+    """Fig. 7.6 (middle, right): the thesis's claim, measured honestly (the generator is not tuned toward it).
+
+    Strict: if a change to the scans or the canonicalization makes the claim hold, this test says so.
     """
     m = atlas_maps(S)
     c = {sr: evaluate_texture_model(textures[sr], m.mask, n_samples=50) for sr in (True, False)}
-    assert (c[True]["compactness"][:5] >= c[False]["compactness"][:5]).all()
     assert (c[True]["generalization"][:9] <= c[False]["generalization"][:9]).all()
     assert (c[True]["specificity"] <= c[False]["specificity"]).all()
