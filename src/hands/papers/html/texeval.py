@@ -63,11 +63,11 @@ def generalization(x: np.ndarray, groups: Sequence[np.ndarray]) -> tuple[np.ndar
             raise ValueError(f"generalization: leaving out {len(g)} of {n} textures leaves fewer than 2")
         mean, vt, _ = pca_basis(x[keep], n_tr - 1)
         test = x[g]
-        coef = (test - mean) @ vt.T  # (m, K)
-        recon = np.broadcast_to(mean, test.shape).copy()
-        for k in range(vt.shape[0]):
-            recon += coef[:, k : k + 1] * vt[k]
-            errs[g, k] = np.abs(test - recon).mean(axis=1)
+        resid = test - mean  # (m, D)
+        coef = resid @ vt.T  # (m, K)
+        # residual after k components for every k at once: resid - cumsum_j coef_j vt_j, (K, m, D)
+        steps = np.cumsum(coef.T[:, :, None] * vt[:, None, :], axis=0)
+        errs[np.asarray(g)[None, :], np.arange(vt.shape[0])[:, None]] = np.abs(resid[None] - steps).mean(axis=2)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns past the rank
         return np.nanmean(errs, axis=0), np.nanstd(errs, axis=0)
