@@ -59,8 +59,8 @@ def baseline_render(layer, betas, pose, orient, transl, texture, K, px, face_id)
     return albedo * (shade * (face_id >= 0)).unsqueeze(-1)
 
 
-def timed(fn, repeats: int) -> tuple[float, float]:
-    """Median wall-clock and process-CPU ms of ``fn()`` over ``repeats`` calls (after one warm-up)."""
+def timed(fn, repeats: int) -> tuple[float, float, float]:
+    """Median wall-clock, median and min process-CPU ms of ``fn()`` over ``repeats`` calls (after a warm-up)."""
     fn()
     wall, cpu = [], []
     for _ in range(repeats):
@@ -68,7 +68,7 @@ def timed(fn, repeats: int) -> tuple[float, float]:
         fn()
         wall.append(time.perf_counter() - w0)
         cpu.append(time.process_time() - c0)
-    return 1e3 * statistics.median(wall), 1e3 * statistics.median(cpu)
+    return 1e3 * statistics.median(wall), 1e3 * statistics.median(cpu), 1e3 * min(cpu)
 
 
 def main() -> None:
@@ -126,8 +126,11 @@ def main() -> None:
         f"{torch.get_num_threads()} thread(s), median of {args.repeats}"
     )
     print("step (forward + photometric loss + backward to texture, betas, pose, orient, transl):")
-    print(f"  layer    : {ours[0]:7.2f} ms wall  {ours[1]:7.2f} ms cpu")
-    print(f"  baseline : {base[0]:7.2f} ms wall  {base[1]:7.2f} ms cpu   (public full-image composition)")
+    print(f"  layer    : {ours[0]:7.2f} ms wall  {ours[1]:7.2f} ms cpu  (min {ours[2]:.2f})")
+    print(
+        f"  baseline : {base[0]:7.2f} ms wall  {base[1]:7.2f} ms cpu  (min {base[2]:.2f}; "
+        "public full-image composition)"
+    )
     print(f"  ratio    : {base[0] / ours[0]:7.2f} x wall  {base[1] / ours[1]:7.2f} x cpu  (baseline / layer)")
     print(
         f"rasterisation (no grad): {raster[0]:.2f} ms wall, {raster[1]:.2f} ms cpu = "

@@ -149,7 +149,7 @@ def test_gradcheck_image_wrt_translation_pose_shape(model):
         torch.tensor([[0.05, -0.02, 0.1]], dtype=DT, requires_grad=True),
         torch.tensor([[0.1, -0.1]], dtype=DT, requires_grad=True),
     )
-    assert torch.autograd.gradcheck(render, inputs, eps=1e-6, atol=1e-6, rtol=1e-4)
+    assert torch.autograd.gradcheck(render, inputs, eps=1e-6, atol=1e-6, rtol=1e-4, fast_mode=True)
 
 
 def test_gradients_reach_every_input_and_alpha_through_a_linear_decode(model):

@@ -123,7 +123,8 @@ def vertex_normals_torch(vertices: torch.Tensor, faces: torch.Tensor) -> torch.T
     Returns:
         ``(B, V, 3)`` unit outward normals (zero for vertices in no face).
     """
-    tri = vertices[:, faces]  # (B, F, 3, 3)
+    b, nf = vertices.shape[0], faces.shape[0]
+    tri = vertices.index_select(1, faces.reshape(-1)).reshape(b, nf, 3, 3)
     face_n = torch.linalg.cross(tri[:, :, 1] - tri[:, :, 0], tri[:, :, 2] - tri[:, :, 0])  # length = 2 area
     normals = torch.zeros_like(vertices)
     for k in range(3):
@@ -157,6 +158,8 @@ class TexturedHand(nn.Module):
         dt = hand_model.v_template.dtype
         self.register_buffer("uv_coords", torch.tensor(np.asarray(data.uv_coords), dtype=dt), persistent=False)
         self.register_buffer("uv_faces", torch.tensor(np.asarray(data.uv_faces), dtype=torch.long), persistent=False)
+        # (F, 3, 2) UV of every face corner, gathered once
+        self.register_buffer("_face_uv", self.uv_coords[self.uv_faces], persistent=False)
         self._faces_np = np.ascontiguousarray(np.asarray(data.f, dtype=np.int64))
 
     def visibility(
@@ -252,13 +255,11 @@ class TexturedHand(nn.Module):
         fid = flat_fid.index_select(0, lin)
         bary_p = bary.reshape(-1, 3).index_select(0, lin).unsqueeze(-1)  # (P, 3, 1)
 
-        corner_uv = self.uv_coords[self.uv_faces.index_select(0, fid)]  # (P, 3, 2)
-        uv = (bary_p * corner_uv).sum(1)  # (P, 2)
-        corners = model.faces.index_select(0, fid) + (batch * verts.shape[1]).unsqueeze(1)  # (P, 3)
+        uv = (bary_p * self._face_uv.index_select(0, fid)).sum(1)  # (P, 2)
+        corners = (model.faces.index_select(0, fid) + (batch * verts.shape[1]).unsqueeze(1)).reshape(-1)  # (3P,)
         normals = vertex_normals_torch(verts, model.faces).reshape(-1, 3)
-        flat_v = verts.reshape(-1, 3)
-        pos = (bary_p * flat_v[corners]).sum(1)  # (P, 3) camera frame, metres
-        nrm = (bary_p * normals[corners]).sum(1)
+        pos = (bary_p * verts.reshape(-1, 3).index_select(0, corners).reshape(-1, 3, 3)).sum(1)  # (P, 3) metres
+        nrm = (bary_p * normals.index_select(0, corners).reshape(-1, 3, 3)).sum(1)
         nrm = nrm / nrm.norm(dim=-1, keepdim=True).clamp_min(1e-30)
 
         albedo = self._sample(texture, uv, batch)  # (P, 3)
@@ -316,8 +317,6 @@ def photometric_loss(image: torch.Tensor, target: torch.Tensor, mask: torch.Tens
         raise ValueError(f"photometric_loss: target shape {tuple(target.shape)} != image shape {tuple(image.shape)}")
     if tuple(mask.shape) != tuple(image.shape[:3]):
         raise ValueError(f"photometric_loss: mask must have shape {tuple(image.shape[:3])}, got {tuple(mask.shape)}")
-    sel = mask.to(torch.bool)
-    diff = image[sel] - target.to(image.dtype)[sel]  # (|Gamma|, 3)
-    if diff.shape[0] == 0:
-        return image.sum() * 0.0
-    return torch.linalg.vector_norm(diff, dim=-1).mean()  # Eq. 7.7
+    sel = mask.to(image.dtype)
+    dist = torch.linalg.vector_norm(image - target.to(image.dtype), dim=-1)  # (B, H, W)
+    return (dist * sel).sum() / sel.sum().clamp_min(1.0)  # Eq. 7.7; 0 for an empty Gamma
