@@ -272,3 +272,15 @@ def test_bad_shapes_raise_one_line_value_errors(model):
         TexturedHand(no_uv, s)
     with pytest.raises(ValueError, match="texture_px"):
         TexturedHand(model, 0)
+
+
+def test_float32_layer_matches_float64(model):
+    px, s = 24, 8
+    orient, transl, K = scene(model, px)
+    tex = smooth_texture(s)
+    ref = TexturedHand(model, s)(None, None, orient, transl, tex, K, px)
+    layer32 = TexturedHand(load_hand_model("builtin", dtype=torch.float32), s)
+    out = layer32(None, None, orient.float(), transl.float(), tex.float(), K.float(), px)
+    assert out.image.dtype == torch.float32
+    np.testing.assert_array_equal(out.face_id.numpy(), ref.face_id.numpy())
+    np.testing.assert_allclose(out.image.numpy(), ref.image.numpy(), atol=1e-4)

@@ -253,13 +253,15 @@ class TexturedHand(nn.Module):
         lin = torch.nonzero(flat_fid >= 0).squeeze(1)  # (P,) into B*H*W, ascending
         batch = torch.div(lin, h * w, rounding_mode="floor")
         fid = flat_fid.index_select(0, lin)
-        bary_p = bary.reshape(-1, 3).index_select(0, lin).unsqueeze(-1)  # (P, 3, 1)
+        bary_p = bary.reshape(-1, 3).index_select(0, lin).unsqueeze(1)  # (P, 1, 3)
 
-        uv = (bary_p * self._face_uv.index_select(0, fid)).sum(1)  # (P, 2)
+        # per-corner attributes (P, 3, 8) = UV (2), position (3), vertex normal (3); one batched product
         corners = (model.faces.index_select(0, fid) + (batch * verts.shape[1]).unsqueeze(1)).reshape(-1)  # (3P,)
-        normals = vertex_normals_torch(verts, model.faces).reshape(-1, 3)
-        pos = (bary_p * verts.reshape(-1, 3).index_select(0, corners).reshape(-1, 3, 3)).sum(1)  # (P, 3) metres
-        nrm = (bary_p * normals.index_select(0, corners).reshape(-1, 3, 3)).sum(1)
+        per_vertex = torch.cat([verts, vertex_normals_torch(verts, model.faces)], -1).reshape(-1, 6)
+        attrs = torch.cat(
+            [self._face_uv.index_select(0, fid), per_vertex.index_select(0, corners).reshape(-1, 3, 6)], -1
+        )
+        uv, pos, nrm = torch.bmm(bary_p, attrs).squeeze(1).split([2, 3, 3], dim=-1)  # pos: camera frame, m
         nrm = nrm / nrm.norm(dim=-1, keepdim=True).clamp_min(1e-30)
 
         albedo = self._sample(texture, uv, batch)  # (P, 3)
