@@ -1,0 +1,190 @@
+"""Tests of chapter 7's personalization from one image (thesis 7.3.1, Eqs. 7.3-7.6, Fig. 7.9).
+
+Small real data made here: the built-in hand seen palm-first in a 64 px image, S = 32 textures. Until helper tex's
+``atlas.py`` / ``pca.py`` are merged, the atlas lookup is computed here from the model's ``uv_coords`` /
+``uv_faces`` (an orthographic raster of the UV triangles, row 0 = v = 1) and the texture model is a small PCA with
+smooth orthonormal components over that atlas (both real computations, not mocks).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+import torch
+
+from hands.errors import HandsError
+from hands.papers.html import personalize as P
+from hands.render import first_hit, render_buffers
+
+S = 32
+PX = 64
+K = np.array([[80.0, 0.0, 31.5], [0.0, 80.0, 31.5], [0.0, 0.0, 1.0]])
+
+
+@pytest.fixture(scope="module")
+def hand():
+    from hands.models.hand_model import load_hand_model
+
+    return load_hand_model("builtin", side="right", dtype=torch.float64)
+
+
+@pytest.fixture(scope="module")
+def atlas(hand):
+    """Texel lookup ``(face (S, S), bary (S, S, 3))``: texel (r, c) at ``u = (c + .5) / S``, ``v = 1 - (r + .5) / S``."""
+    uv = hand.data.uv_coords
+    pts = np.stack([uv[:, 0] * S - 0.5, (1.0 - uv[:, 1]) * S - 0.5, np.ones(len(uv))], axis=1)
+    eye = np.eye(3)
+    buf = render_buffers([(pts, np.asarray(hand.data.uv_faces))], eye, S, S, orthographic=True)
+    return buf.face_id, buf.bary
+
+
+@dataclass
+class SmallPCA:
+    """A TexturePCA-shaped model: smooth orthonormal components over the atlas mask."""
+
+    mean: np.ndarray
+    components: np.ndarray
+    stddev: np.ndarray
+    mask: np.ndarray
+
+
+@pytest.fixture(scope="module")
+def pca(atlas):
+    from scipy import ndimage
+
+    mask = atlas[0] >= 0
+    rng = np.random.default_rng(3)
+    k = 6
+    raw = ndimage.gaussian_filter(rng.normal(size=(k, S, S, 3)), sigma=(0, 3, 3, 0)) * mask[None, ..., None]
+    q, _ = np.linalg.qr(raw.reshape(k, -1).T)
+    mean = np.where(mask[..., None], np.array([0.72, 0.52, 0.42]), 0.0)
+    return SmallPCA(mean, q.T.copy(), np.linspace(1.5, 0.5, k), mask)
+
+
+@pytest.fixture(scope="module")
+def params(hand):
+    """Palm toward the camera (palm normal -y -> -z), centred, 0.3 m away."""
+    p = {"betas": np.zeros(10), "pose": np.zeros(45), "global_orient": np.array([np.pi / 2, 0, 0]), "transl": np.zeros(3)}
+    v = P._posed_vertices(hand, p)
+    centre = (v.max(0) + v.min(0)) / 2
+    p["transl"] = np.array([-centre[0], -centre[1], 0.3 - centre[2]])
+    p["pose"] = 0.15 * np.random.default_rng(0).standard_normal(45) * 0.5
+    return p
+
+
+def _mask(v, hand):
+    return render_buffers([(v, P._faces(hand))], K, PX, PX).mask
+
+
+def test_correspondences_respect_eta_and_delta(hand, params):
+    faces = P._faces(hand)
+    target = _mask(P._posed_vertices(hand, params), hand)
+    moved = dict(params, transl=params["transl"] + [0.006, -0.004, 0.0])  # ~1.6 px right, ~1 px up
+    v = P._posed_vertices(hand, moved)
+    cfg = P.PersonalizeConfig()
+    c = P.silhouette_correspondences(v, faces, K, target, cfg)
+    assert len(c["boundary"]) > 30 and c["valid"].sum() > 15
+    assert c["delta"] == pytest.approx(0.04 * PX)
+    pix, pn = P.boundary_normals(target)
+    # brute force Eqs. 7.3-7.4: nearest compatible silhouette pixel, kept when closer than delta
+    for i in range(len(c["boundary"])):
+        ok = pn @ c["vnormal"][i] > cfg.eta
+        d = np.linalg.norm(pix - c["uv"][i], axis=1)
+        best = d[ok].min() if ok.any() else np.inf
+        assert c["valid"][i] == (best < c["delta"])
+        if c["valid"][i]:
+            j = np.flatnonzero((pix == c["target"][i]).all(1))[0]
+            assert pn[j] @ c["vnormal"][i] > cfg.eta
+            assert np.linalg.norm(c["target"][i] - c["uv"][i]) == pytest.approx(best)
+    # the thresholds bite: a stricter eta or a smaller delta keeps fewer matches
+    strict = P.silhouette_correspondences(v, faces, K, target, P.PersonalizeConfig(eta=0.99))
+    near = P.silhouette_correspondences(v, faces, K, target, P.PersonalizeConfig(delta_frac=0.01))
+    assert strict["valid"].sum() < c["valid"].sum() and near["valid"].sum() < c["valid"].sum()
+
+
+def test_icp_moves_the_silhouette_toward_the_target(hand, params):
+    faces = P._faces(hand)
+    target = _mask(P._posed_vertices(hand, params), hand)
+    moved = dict(params, transl=params["transl"] + [0.006, -0.004, 0.0])
+    v0 = P._posed_vertices(hand, moved)
+    before = P.boundary_distance_px(_mask(v0, hand), target)
+    v1, hist = P.silhouette_icp(v0, faces, K, target, {"icp_iterations": 20})
+    after = P.boundary_distance_px(_mask(v1, hand), target)
+    assert before > 1.0
+    assert after < 0.6 * before, (before, after)
+    assert len(hist) == 20 and hist[-1]["data_px2"] < hist[0]["data_px2"]
+
+
+def test_partial_texture_uses_only_fully_visible_triangles(hand, params, atlas, pca):
+    faces = P._faces(hand)
+    v = P._posed_vertices(hand, params)
+    truth = pca.mean + (np.array([0.8, -0.5, 0.3, 0.0, 0.2, -0.4]) @ pca.components).reshape(S, S, 3)
+    image, _ = P.render_textured(truth, v, hand, K, PX)
+    tex, valid, fully = P.extract_partial_texture(image, K, v, faces, atlas)
+    face = atlas[0]
+    assert valid.any() and np.all(fully[face[valid]])
+    assert not valid[face < 0].any() and np.all(tex[~valid] == 0)
+    # independent visibility by ray casting: a vertex whose ray first hits a surface > 1 cm in front is occluded
+    d = v / np.linalg.norm(v, axis=1, keepdims=True)
+    hit = first_hit(v, faces, np.zeros_like(v), d)
+    tri = v[faces[hit]]
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    t = np.einsum("vi,vi->v", n, tri[:, 0]) / np.einsum("vi,vi->v", n, d)
+    occluded = t < np.linalg.norm(v, axis=1) - 0.01
+    assert occluded.sum() > 100  # the back of the hand
+    assert not occluded[faces[face[valid]]].any()
+    frac = valid.sum() / (face >= 0).sum()
+    assert 0.15 < frac < 0.7, frac  # "usually at most half the texels"
+    # the colours are the image's: with a smooth texture the seen texels match the truth (v-flip consistent)
+    assert np.abs(tex - truth)[valid].mean() < 0.02
+
+
+def test_tikhonov_alpha_exact_and_shrinks(pca):
+    alpha = np.array([0.8, -0.5, 0.3, 0.1, 0.2, -0.4])
+    tex = pca.mean + (alpha @ pca.components).reshape(S, S, 3)
+    np.testing.assert_allclose(P.fit_alpha(pca, tex, pca.mask, 0.0), alpha, atol=1e-10)
+    np.testing.assert_allclose(P.fit_alpha(pca, tex, pca.mask, 1e-9), alpha, atol=1e-7)
+    norms = []
+    for lam in (0.1, 1.0, 10.0, 1e3):
+        a = P.fit_alpha(pca, tex, pca.mask, lam)
+        np.testing.assert_allclose(a, alpha / (1.0 + lam), atol=1e-10)  # orthonormal Phi, complete texture
+        norms.append(np.linalg.norm(a))
+    assert np.all(np.diff(norms) < 0) and norms[-1] < 1e-2 * np.linalg.norm(alpha)
+    with pytest.raises(HandsError):
+        P.fit_alpha(pca, tex, np.zeros((S, S), bool), 0.0)
+
+
+def test_model_fit_beats_direct_projection(hand, params, atlas, pca, tmp_path):
+    res = P.robustness(
+        pca, hand, K, PX, params, noise_levels=[0.05, 0.15], corruption=0.15, detail=0.02, seed=1, atlas=atlas
+    )
+    for row in res.rows:
+        assert 0.1 < row["seen_fraction"] < 0.8
+        assert row["mad_fit_unseen"] < row["mad_direct_unseen"], row
+        assert row["mad_fit"] < row["mad_direct"], row
+    out = P.plot_robustness(res, tmp_path / "fig-7.9.png")
+    assert out.stat().st_size > 1000
+
+
+def test_personalize_and_keypoint_fit(hand, params, atlas, pca):
+    v = P._posed_vertices(hand, params)
+    truth = pca.mean + (np.array([0.5, 0.5, -0.3, 0.0, 0.2, 0.1]) @ pca.components).reshape(S, S, 3)
+    image, mask = P.render_textured(truth, v, hand, K, PX)
+    img8 = (image * 255 + 0.5).astype(np.uint8)
+    with torch.no_grad():
+        kp3 = hand(**{k: torch.as_tensor(params[k])[None] for k in P.PARAM_KEYS}).keypoints[0].numpy()
+    kp2 = P._project(kp3, K)
+    start = dict(params, transl=params["transl"] + [0.01, 0.0, 0.02], keypoints_2d=kp2)
+    cfg = {"fit_iterations": 15, "icp_iterations": 5}
+    out, alpha, tex, partial, pmask = P.personalize(img8, mask, K, pca, hand, start, cfg, atlas)
+    fitted = hand(**{k: torch.as_tensor(out[k])[None] for k in P.PARAM_KEYS}).keypoints[0].detach().numpy()
+    assert np.abs(P._project(fitted, K) - kp2).max() < 0.5
+    assert out["vertices"].shape == (hand.n_vertices, 3) and alpha.shape == (6,)
+    assert tex.shape == (S, S, 3) and tex.dtype == np.float32 and pmask.any()
+    assert np.abs(tex - truth)[pca.mask].mean() < 0.02
+    with pytest.raises(HandsError, match="mask"):
+        P.personalize(img8, mask[:10], K, pca, hand, params, None, atlas)
+    with pytest.raises(HandsError, match="unknown config"):
+        P.personalize(img8, mask, K, pca, hand, params, {"etaa": 1}, atlas)
