@@ -32,7 +32,7 @@ def hand():
 
 @pytest.fixture(scope="module")
 def atlas(hand):
-    """Texel lookup ``(face (S, S), bary (S, S, 3))``: texel (r, c) at ``u = (c + .5) / S``, ``v = 1 - (r + .5) / S``."""
+    """Texel lookup ``(face (S, S), bary (S, S, 3))``: texel (r, c) at u = (c + .5) / S, v = 1 - (r + .5) / S."""
     uv = hand.data.uv_coords
     pts = np.stack([uv[:, 0] * S - 0.5, (1.0 - uv[:, 1]) * S - 0.5, np.ones(len(uv))], axis=1)
     eye = np.eye(3)
@@ -66,7 +66,12 @@ def pca(atlas):
 @pytest.fixture(scope="module")
 def params(hand):
     """Palm toward the camera (palm normal -y -> -z), centred, 0.3 m away."""
-    p = {"betas": np.zeros(10), "pose": np.zeros(45), "global_orient": np.array([np.pi / 2, 0, 0]), "transl": np.zeros(3)}
+    p = {
+        "betas": np.zeros(10),
+        "pose": np.zeros(45),
+        "global_orient": np.array([np.pi / 2, 0, 0]),
+        "transl": np.zeros(3),
+    }
     v = P._posed_vertices(hand, p)
     centre = (v.max(0) + v.min(0)) / 2
     p["transl"] = np.array([-centre[0], -centre[1], 0.3 - centre[2]])
@@ -121,7 +126,7 @@ def test_partial_texture_uses_only_fully_visible_triangles(hand, params, atlas, 
     faces = P._faces(hand)
     v = P._posed_vertices(hand, params)
     truth = pca.mean + (np.array([0.8, -0.5, 0.3, 0.0, 0.2, -0.4]) @ pca.components).reshape(S, S, 3)
-    image, _ = P.render_textured(truth, v, hand, K, PX)
+    image, _ = P.render_textured(truth, v, hand, K, PX, atlas_mask=pca.mask)
     tex, valid, fully = P.extract_partial_texture(image, K, v, faces, atlas)
     face = atlas[0]
     assert valid.any() and np.all(fully[face[valid]])
@@ -137,8 +142,12 @@ def test_partial_texture_uses_only_fully_visible_triangles(hand, params, atlas, 
     assert not occluded[faces[face[valid]]].any()
     frac = valid.sum() / (face >= 0).sum()
     assert 0.15 < frac < 0.7, frac  # "usually at most half the texels"
-    # the colours are the image's: with a smooth texture the seen texels match the truth (v-flip consistent)
-    assert np.abs(tex - truth)[valid].mean() < 0.02
+    # the colours are the image's: with a smooth texture the seen texels match the truth (v-flip consistent);
+    # texels on a chart's edge may sample silhouette pixels blended with the background, so judge the interior
+    from scipy import ndimage
+
+    inner = valid & ndimage.binary_erosion(pca.mask)
+    assert inner.sum() > 30 and np.abs(tex - truth)[inner].mean() < 0.01
 
 
 def test_tikhonov_alpha_exact_and_shrinks(pca):
@@ -171,7 +180,7 @@ def test_model_fit_beats_direct_projection(hand, params, atlas, pca, tmp_path):
 def test_personalize_and_keypoint_fit(hand, params, atlas, pca):
     v = P._posed_vertices(hand, params)
     truth = pca.mean + (np.array([0.5, 0.5, -0.3, 0.0, 0.2, 0.1]) @ pca.components).reshape(S, S, 3)
-    image, mask = P.render_textured(truth, v, hand, K, PX)
+    image, mask = P.render_textured(truth, v, hand, K, PX, atlas_mask=pca.mask)
     img8 = (image * 255 + 0.5).astype(np.uint8)
     with torch.no_grad():
         kp3 = hand(**{k: torch.as_tensor(params[k])[None] for k in P.PARAM_KEYS}).keypoints[0].numpy()

@@ -21,7 +21,8 @@ Four steps, as in the chapter:
    ``w_smooth = 1`` of the thesis means something; a tiny ``damping * |d|^2`` (pixels^2) removes the null space
    of rigid motions along the viewing rays.
 3. **Partial texture** (:func:`extract_partial_texture`): a vertex is visible when the rendered depth in the
-   3x3 pixels around its projection reaches ``z_v - visibility_tol_m`` (background counts as reached); a triangle
+   3x3 pixels around its projection reaches ``z_v - visibility_tol_m`` on some hand pixel (or holds no hand pixel:
+   the vertex projects just outside the silhouette); a triangle
    is fully visible when its three vertices are and it faces the camera (an edge-on or back-facing triangle has
    no usable colour). Every atlas texel on a fully visible triangle takes the bilinear image colour at the
    projection of its 3-D point (the texel's barycentrics on that triangle). Other texels are unset. The partial
@@ -260,21 +261,23 @@ def boundary_normals(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return pixels, g[keep] / norm[keep, None]
 
 
-def _vertex_visibility(vertices: np.ndarray, K: np.ndarray, depth: np.ndarray, hit: np.ndarray, tol: float) -> np.ndarray:
-    """``(V,)`` bool: the 3x3 pixels around the vertex's projection reach its depth minus ``tol`` (module doc)."""
+def _vertex_visibility(
+    vertices: np.ndarray, K: np.ndarray, depth: np.ndarray, hit: np.ndarray, tol: float
+) -> np.ndarray:
+    """``(V,)`` bool: some hand pixel of the 3x3 around the projection reaches ``z - tol`` (module doc)."""
     h, w = depth.shape
     uv = _project(vertices, K)
     c = np.rint(uv[:, 0]).astype(np.int64)
     r = np.rint(uv[:, 1]).astype(np.int64)
     inside = (c >= 0) & (c < w) & (r >= 0) & (r < h) & (vertices[:, 2] > 0)
-    far = np.where(hit, depth, np.inf)
-    far = np.pad(far, 1, constant_values=np.inf)
+    far = np.where(hit, depth, -np.inf)
+    far = np.pad(far, 1, constant_values=-np.inf)
     best = np.full(len(vertices), -np.inf)
     cc, rr = np.clip(c, 0, w - 1), np.clip(r, 0, h - 1)
     for dr in (0, 1, 2):
         for dc in (0, 1, 2):
             best = np.maximum(best, far[rr + dr, cc + dc])
-    return inside & (best >= vertices[:, 2] - tol)
+    return inside & ((best >= vertices[:, 2] - tol) | (best == -np.inf))
 
 
 def _front_facing(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -423,7 +426,13 @@ def silhouette_icp(
         nb = max(len(ids), 1)
         m_ids = ids[ok]
         res0 = corr["uv"][ok] - corr["target"][ok]  # (M, 2) pixels
-        history.append({"boundary": float(len(ids)), "matched": float(ok.sum()), "data_px2": float((res0**2).sum(1).mean()) if ok.any() else 0.0})
+        history.append(
+            {
+                "boundary": float(len(ids)),
+                "matched": float(ok.sum()),
+                "data_px2": float((res0**2).sum(1).mean()) if ok.any() else 0.0,
+            }
+        )
         if not ok.any():
             break
         s2 = (K[0, 0] / float(np.mean(v[:, 2]))) ** 2  # (pixels per metre)^2 at the mean depth
@@ -724,6 +733,7 @@ def render_textured(
     K: np.ndarray,
     image_px: int,
     background: Sequence[float] = (0.1, 0.7, 0.2),
+    atlas_mask: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Albedo render of a textured hand: per-pixel UV via the barycentrics, bilinear texture lookup (Eq. 3.12).
 
@@ -734,6 +744,8 @@ def render_textured(
         K: ``(3, 3)`` intrinsics, pixels.
         image_px: square image size.
         background: RGB in ``[0, 1]`` (a green screen by default).
+        atlas_mask: optional ``(S, S)`` bool atlas mask; texels outside it take their nearest texel inside, so
+            that the bilinear lookup near a chart's edge does not blend in the unused (zero) texels.
 
     Returns:
         ``image (H, W, 3)`` float64 in ``[0, 1]`` and ``mask (H, W)`` bool.
@@ -743,8 +755,14 @@ def render_textured(
     data = hand_model.data
     if data.uv_coords is None or data.uv_faces is None:
         raise HandsError("render_textured: the hand model has no UV atlas (uv_coords / uv_faces)")
+    texture = np.asarray(texture, np.float64)
+    if atlas_mask is not None and np.any(atlas_mask):
+        from scipy import ndimage
+
+        _, (ri, ci) = ndimage.distance_transform_edt(~np.asarray(atlas_mask, bool), return_indices=True)
+        texture = texture[ri, ci]
     buffers = _render(np.asarray(vertices, np.float64), _faces(hand_model), _check_k(K), image_px, image_px)
-    img = uv_lookup(buffers, data.uv_coords, data.uv_faces, np.asarray(texture, np.float64))
+    img = uv_lookup(buffers, data.uv_coords, data.uv_faces, texture)
     img[~buffers.mask] = np.asarray(background, dtype=np.float64)
     return img, buffers.mask
 
@@ -830,7 +848,7 @@ def robustness(
     truth = np.clip(truth, 0.0, 1.0)
     p_true = _check_params(params)
     p_init = p_true if init_params is None else _check_params(init_params)
-    clean, hand = render_textured(truth, _posed_vertices(hand_model, p_true), hand_model, K, image_px)
+    clean, hand = render_textured(truth, _posed_vertices(hand_model, p_true), hand_model, K, image_px, atlas_mask=amask)
     rows, images, direct, fitted = [], [], [], []
     mean_tex = np.asarray(pca.mean, dtype=np.float64)
     for noise in noise_levels:
@@ -910,4 +928,3 @@ def plot_robustness(result: RobustnessResult, path: str | Path) -> Path:
     fig.savefig(path, dpi=100)
     plt.close(fig)
     return path
-
