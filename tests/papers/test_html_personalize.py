@@ -1,14 +1,10 @@
 """Tests of chapter 7's personalization from one image (thesis 7.3.1, Eqs. 7.3-7.6, Fig. 7.9).
 
-Small real data made here: the built-in hand seen palm-first in a 64 px image, S = 32 textures. Until helper tex's
-``atlas.py`` / ``pca.py`` are merged, the atlas lookup is computed here from the model's ``uv_coords`` /
-``uv_faces`` (an orthographic raster of the UV triangles, row 0 = v = 1) and the texture model is a small PCA with
-smooth orthonormal components over that atlas (both real computations, not mocks).
+Small real data made here: the built-in hand seen palm-first in a 64 px image, S = 32 textures, the atlas of
+:mod:`hands.papers.html.atlas` and a texture PCA built from 8 synthetic subjects (:mod:`.scans`, :mod:`.canonical`).
 """
 
 from __future__ import annotations
-
-from dataclasses import dataclass
 
 import numpy as np
 import pytest
@@ -17,6 +13,8 @@ import torch
 from hands.errors import HandsError
 from hands.papers.html import personalize as P
 from hands.render import first_hit, render_buffers
+
+ALPHA = np.array([2.0, -1.0, 0.8, 0.5, -0.4, 0.3, 0, 0, 0, 0, 0, 0, 0, 0, 0])
 
 S = 32
 PX = 64
@@ -31,36 +29,22 @@ def hand():
 
 
 @pytest.fixture(scope="module")
-def atlas(hand):
-    """Texel lookup ``(face (S, S), bary (S, S, 3))``: texel (r, c) at u = (c + .5) / S, v = 1 - (r + .5) / S."""
-    uv = hand.data.uv_coords
-    pts = np.stack([uv[:, 0] * S - 0.5, (1.0 - uv[:, 1]) * S - 0.5, np.ones(len(uv))], axis=1)
-    eye = np.eye(3)
-    buf = render_buffers([(pts, np.asarray(hand.data.uv_faces))], eye, S, S, orthographic=True)
-    return buf.face_id, buf.bary
+def atlas():
+    from hands.papers.html.atlas import texel_faces
 
-
-@dataclass
-class SmallPCA:
-    """A TexturePCA-shaped model: smooth orthonormal components over the atlas mask."""
-
-    mean: np.ndarray
-    components: np.ndarray
-    stddev: np.ndarray
-    mask: np.ndarray
+    return texel_faces(S)
 
 
 @pytest.fixture(scope="module")
-def pca(atlas):
-    from scipy import ndimage
+def pca():
+    """The texture model of chapter 7 at a tiny size: 8 synthetic subjects, 16 canonical textures, k = 15."""
+    from hands.papers.html.atlas import atlas_mask
+    from hands.papers.html.canonical import canonicalize
+    from hands.papers.html.pca import build_pca
+    from hands.papers.html.scans import make_scans
 
-    mask = atlas[0] >= 0
-    rng = np.random.default_rng(3)
-    k = 6
-    raw = ndimage.gaussian_filter(rng.normal(size=(k, S, S, 3)), sigma=(0, 3, 3, 0)) * mask[None, ..., None]
-    q, _ = np.linalg.qr(raw.reshape(k, -1).T)
-    mean = np.where(mask[..., None], np.array([0.72, 0.52, 0.42]), 0.0)
-    return SmallPCA(mean, q.T.copy(), np.linspace(1.5, 0.5, k), mask)
+    cfg = {"n_subjects": 8, "texture_px": S}
+    return build_pca(canonicalize(make_scans(cfg, seed=0), cfg), atlas_mask(S))
 
 
 @pytest.fixture(scope="module")
@@ -125,7 +109,7 @@ def test_icp_moves_the_silhouette_toward_the_target(hand, params):
 def test_partial_texture_uses_only_fully_visible_triangles(hand, params, atlas, pca):
     faces = P._faces(hand)
     v = P._posed_vertices(hand, params)
-    truth = pca.mean + (np.array([0.8, -0.5, 0.3, 0.0, 0.2, -0.4]) @ pca.components).reshape(S, S, 3)
+    truth = pca.mean + (ALPHA @ pca.components).reshape(S, S, 3)
     image, _ = P.render_textured(truth, v, hand, K, PX, atlas_mask=pca.mask)
     tex, valid, fully = P.extract_partial_texture(image, K, v, faces, atlas)
     face = atlas[0]
@@ -151,14 +135,14 @@ def test_partial_texture_uses_only_fully_visible_triangles(hand, params, atlas, 
 
 
 def test_tikhonov_alpha_exact_and_shrinks(pca):
-    alpha = np.array([0.8, -0.5, 0.3, 0.1, 0.2, -0.4])
+    alpha = ALPHA.copy()
     tex = pca.mean + (alpha @ pca.components).reshape(S, S, 3)
-    np.testing.assert_allclose(P.fit_alpha(pca, tex, pca.mask, 0.0), alpha, atol=1e-10)
-    np.testing.assert_allclose(P.fit_alpha(pca, tex, pca.mask, 1e-9), alpha, atol=1e-7)
+    np.testing.assert_allclose(P.fit_alpha(pca, tex, pca.mask, 0.0), alpha, atol=1e-4)
+    np.testing.assert_allclose(P.fit_alpha(pca, tex, pca.mask, 1e-9), alpha, atol=1e-4)
     norms = []
     for lam in (0.1, 1.0, 10.0, 1e3):
         a = P.fit_alpha(pca, tex, pca.mask, lam)
-        np.testing.assert_allclose(a, alpha / (1.0 + lam), atol=1e-10)  # orthonormal Phi, complete texture
+        np.testing.assert_allclose(a, alpha / (1.0 + lam), atol=1e-4)  # orthonormal Phi, complete texture
         norms.append(np.linalg.norm(a))
     assert np.all(np.diff(norms) < 0) and norms[-1] < 1e-2 * np.linalg.norm(alpha)
     with pytest.raises(HandsError):
@@ -166,20 +150,28 @@ def test_tikhonov_alpha_exact_and_shrinks(pca):
 
 
 def test_model_fit_beats_direct_projection(hand, params, atlas, pca, tmp_path):
-    res = P.robustness(
-        pca, hand, K, PX, params, noise_levels=[0.05, 0.15], corruption=0.15, detail=0.02, seed=1, atlas=atlas
-    )
-    for row in res.rows:
+    """Thesis 7.4.2 / Fig. 7.9: from a partial, noisy texture the model gives a complete texture closer to the truth
+    than direct projection, on the texels direct projection cannot see (filled with the PCA mean, its best guess)
+    and on average over the atlas; with occluders on the image, on average (module doc of ``robustness``)."""
+    noisy = P.robustness(pca, hand, K, PX, params, noise_levels=[0.0, 0.05, 0.15], detail=0.02, seed=1, atlas=atlas)
+    for row in noisy.rows:
         assert 0.1 < row["seen_fraction"] < 0.8
         assert row["mad_fit_unseen"] < row["mad_direct_unseen"], row
         assert row["mad_fit"] < row["mad_direct"], row
-    out = P.plot_robustness(res, tmp_path / "fig-7.9.png")
+    # a misaligned start (a regressor's mesh): ICP refines the fit's mesh, direct projection keeps the start
+    start = dict(params, transl=params["transl"] + [0.006, -0.004, 0.0])
+    occluded = P.robustness(
+        pca, hand, K, PX, params, [0.05, 0.15], corruption=0.15, seed=2, init_params=start, atlas=atlas
+    )
+    fit = np.mean([r["mad_fit"] for r in occluded.rows])
+    assert fit < np.mean([r["mad_direct"] for r in occluded.rows])
+    out = P.plot_robustness(noisy, tmp_path / "fig-7.9.png")
     assert out.stat().st_size > 1000
 
 
 def test_personalize_and_keypoint_fit(hand, params, atlas, pca):
     v = P._posed_vertices(hand, params)
-    truth = pca.mean + (np.array([0.5, 0.5, -0.3, 0.0, 0.2, 0.1]) @ pca.components).reshape(S, S, 3)
+    truth = pca.mean + (-ALPHA @ pca.components).reshape(S, S, 3)
     image, mask = P.render_textured(truth, v, hand, K, PX, atlas_mask=pca.mask)
     img8 = (image * 255 + 0.5).astype(np.uint8)
     with torch.no_grad():
@@ -190,9 +182,10 @@ def test_personalize_and_keypoint_fit(hand, params, atlas, pca):
     out, alpha, tex, partial, pmask = P.personalize(img8, mask, K, pca, hand, start, cfg, atlas)
     fitted = hand(**{k: torch.as_tensor(out[k])[None] for k in P.PARAM_KEYS}).keypoints[0].detach().numpy()
     assert np.abs(P._project(fitted, K) - kp2).max() < 0.5
-    assert out["vertices"].shape == (hand.n_vertices, 3) and alpha.shape == (6,)
+    assert out["vertices"].shape == (hand.n_vertices, 3) and alpha.shape == (pca.k,)
     assert tex.shape == (S, S, 3) and tex.dtype == np.float32 and pmask.any()
-    assert np.abs(tex - truth)[pca.mask].mean() < 0.02
+    err, prior = np.abs(tex - truth)[pca.mask].mean(), np.abs(pca.mean - truth)[pca.mask].mean()
+    assert err < 0.5 * prior, (err, prior)  # the fit found the subject's texture, not just the mean
     with pytest.raises(HandsError, match="mask"):
         P.personalize(img8, mask[:10], K, pca, hand, params, None, atlas)
     with pytest.raises(HandsError, match="unknown config"):

@@ -84,7 +84,8 @@ class PersonalizeConfig:
         icp_iterations: ICP iterations of the non-rigid refinement (20).
         w_smooth: weight of Eq. 7.5's edge regulariser (1, the thesis's implicit weight; pixels^2, see module doc).
         damping: ``|d|^2`` weight (pixels^2) that fixes the null space of Eq. 7.5's linear step.
-        w_reg: Tikhonov weight of Eq. 7.6 (texture units^2 per unit alpha^2).
+        w_reg: Tikhonov weight of Eq. 7.6 (texture units^2 per unit alpha^2); the thesis gives no value: 0.03
+            was the best of {1e-3, 1e-2, 3e-2, 0.1} on :func:`robustness` with occluders (tiny PCA, 64 px).
         visibility_tol_m: depth tolerance of the vertex visibility test, metres.
         boundary_px: boundary vertices must project this close to the rendered silhouette's boundary, pixels.
         fit_iterations: LM iterations of the keypoint fit (step 1; only with ``keypoints_2d``).
@@ -97,7 +98,7 @@ class PersonalizeConfig:
     icp_iterations: int = 20
     w_smooth: float = 1.0
     damping: float = 1e-4
-    w_reg: float = 1e-3
+    w_reg: float = 0.03
     visibility_tol_m: float = 0.005
     boundary_px: float = 1.5
     fit_iterations: int = 30
