@@ -190,3 +190,13 @@ def test_personalize_and_keypoint_fit(hand, params, atlas, pca):
         P.personalize(img8, mask[:10], K, pca, hand, params, None, atlas)
     with pytest.raises(HandsError, match="unknown config"):
         P.personalize(img8, mask, K, pca, hand, params, {"etaa": 1}, atlas)
+
+
+def test_left_hand_uses_the_right_atlas_mirrored(hand, atlas):
+    from hands.models.hand_model import load_hand_model
+
+    left = load_hand_model("builtin", side="left", dtype=torch.float64)
+    zero = {"betas": np.zeros(10), "pose": np.zeros(45), "global_orient": np.zeros(3), "transl": np.zeros(3)}
+    right_pts = P.texel_points(P._posed_vertices(hand, zero), P._faces(hand), P._atlas(hand, S, atlas))
+    left_pts = P.texel_points(P._posed_vertices(left, zero), P._faces(left), P._atlas(left, S, atlas))
+    np.testing.assert_allclose(left_pts, right_pts * [-1.0, 1.0, 1.0], atol=1e-9)

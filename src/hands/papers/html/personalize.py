@@ -39,7 +39,9 @@ draws the Fig. 7.9-style picture.
 Conventions: images ``(H, W, 3)`` uint8 (or float in ``[0, 1]``), pixel ``(row r, column c)`` has its centre at
 ``(u, v) = (c, r)`` (:mod:`hands.models.camera`); textures ``(S, S, 3)`` float32 RGB in ``[0, 1]`` in the right
 hand's UV atlas, row 0 = ``v = 1`` (:mod:`.atlas`). The atlas lookup ``atlas = (face (S, S) int64, -1 outside the
-atlas; bary (S, S, 3) float64)`` comes from :func:`hands.papers.html.atlas.texel_faces` unless given.
+atlas; bary (S, S, 3) float64)`` is the right hand's, from :func:`hands.papers.html.atlas.texel_faces` unless given;
+for a left hand (the mirrored built-in, whose faces are the right's with corners 1 and 2 swapped) the barycentrics
+are swapped alike inside, so one UV space serves both hands.
 """
 
 from __future__ import annotations
@@ -69,6 +71,7 @@ __all__ = [
     "robustness",
     "silhouette_correspondences",
     "silhouette_icp",
+    "texel_points",
 ]
 
 PARAM_KEYS = ("betas", "pose", "global_orient", "transl")
@@ -199,7 +202,28 @@ def _atlas(hand_model: Any, S: int, atlas: tuple[np.ndarray, np.ndarray] | None)
         raise HandsError(f"personalize: atlas must be (face (S, S), bary (S, S, 3)) for S={S}, got {face.shape}")
     if face.max() >= len(hand_model.faces):
         raise HandsError("personalize: atlas face ids exceed the hand model's faces")
-    return face.astype(np.int64), bary.astype(np.float64)
+    bary = bary.astype(np.float64)
+    if getattr(hand_model, "side", "right") == "left":
+        bary = bary[..., [0, 2, 1]]  # the mirrored hand's faces are the right's with corners 1 and 2 swapped
+    return face.astype(np.int64), bary
+
+
+def texel_points(vertices: np.ndarray, faces: np.ndarray, atlas: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+    """3-D point of every atlas texel on a mesh: ``sum_k bary_k v[faces[face, k]]``.
+
+    Args:
+        vertices: ``(V, 3)`` vertices, metres.
+        faces: ``(F, 3)`` int faces of the same hand as the atlas (for a left hand, the lookup of :func:`_atlas`).
+        atlas: ``(face (S, S), bary (S, S, 3))``.
+
+    Returns:
+        ``(S, S, 3)`` float64 points, metres (zeros outside the atlas).
+    """
+    face, bary = atlas
+    inside = face >= 0
+    out = np.zeros(face.shape + (3,))
+    out[inside] = np.einsum("nk,nki->ni", bary[inside], np.asarray(vertices, np.float64)[faces[face[inside]]])
+    return out
 
 
 # ------------------------------------------------------------------------------------------------ geometry
@@ -503,7 +527,8 @@ def extract_partial_texture(
         K: ``(3, 3)`` pinhole intrinsics, pixels.
         vertices: ``(V, 3)`` camera-frame vertices, metres.
         faces: ``(F, 3)`` int faces.
-        atlas: ``(face (S, S) int64, -1 outside; bary (S, S, 3))`` texel lookup.
+        atlas: ``(face (S, S) int64, -1 outside; bary (S, S, 3))`` texel lookup of this mesh's faces (for a left
+            hand the swapped one, as :func:`personalize` passes it).
         visibility_tol_m: vertex visibility depth tolerance, metres.
 
     Returns:
@@ -520,7 +545,7 @@ def extract_partial_texture(
     vis = _vertex_visibility(vertices, K, buffers.depth, buffers.mask, visibility_tol_m)
     fully = vis[faces].all(1) & _front_facing(vertices, faces)
     texel = (face >= 0) & fully[np.maximum(face, 0)]
-    points = np.einsum("nk,nki->ni", bary[texel], vertices[faces[face[texel]]])
+    points = texel_points(vertices, faces, atlas)[texel]
     uv = _project(points, K)
     inside = (uv[:, 0] >= -0.5) & (uv[:, 0] < w - 0.5) & (uv[:, 1] >= -0.5) & (uv[:, 1] < h - 0.5)
     rr, cc = np.nonzero(texel)
@@ -841,8 +866,11 @@ def robustness(
     K = _check_k(K)
     rng = np.random.default_rng(seed)
     s = int(np.asarray(pca.mean).shape[0])
-    atlas = _atlas(hand_model, s, atlas)
-    amask = atlas[0] >= 0
+    if atlas is None:
+        from hands.papers.html.atlas import texel_faces
+
+        atlas = texel_faces(s)
+    amask = _atlas(hand_model, s, atlas)[0] >= 0  # the raw (right-hand) lookup goes on to personalize
     stddev = np.asarray(pca.stddev, dtype=np.float64)
     truth = _decode(pca, rng.normal(size=stddev.shape) * stddev)
     truth = truth + detail * rng.uniform(-1.0, 1.0, size=truth.shape) * amask[..., None]
