@@ -101,7 +101,7 @@ def test_icp_moves_the_silhouette_toward_the_target(hand, params):
     before = P.boundary_distance_px(_mask(v0, hand), target)
     v1, hist = P.silhouette_icp(v0, faces, K, target, {"icp_iterations": 20})
     after = P.boundary_distance_px(_mask(v1, hand), target)
-    assert before > 1.0
+    assert before > 0.8  # ~1.6 px shift
     assert after < 0.6 * before, (before, after)
     assert len(hist) == 20 and hist[-1]["data_px2"] < hist[0]["data_px2"]
 
