@@ -137,6 +137,17 @@ _BUILTIN: tuple[Paper, ...] = (
         curves="hands.papers.handflow.config:CURVES",
         ranges="hands.papers.handflow.config:RANGES",
     ),
+    Paper(
+        name="html",
+        chapter=7,
+        title=THESIS_PAPERS["html"][1],
+        tables=("A.2",),
+        run_row="hands.papers.html.experiment:run_row",
+        defaults="hands.papers.html.config:DEFAULTS",
+        metrics="hands.papers.html.config:METRICS",
+        curves="hands.papers.html.config:CURVES",
+        ranges="hands.papers.html.config:RANGES",
+    ),
 )
 
 _registry: dict[str, Paper] | None = None
