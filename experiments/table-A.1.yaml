@@ -16,10 +16,10 @@ rows:
     overrides: {eval.select: mode}
   - name: Deterministic flow head, z = 0 (InterNet stand-in)
     published_as: InterNet
-    overrides: {model.head: deterministic_flow, eval.select: mode}
+    overrides: {model.head: deterministic_flow}  # a Dirac: its best of 100 is its mode
   - name: Deterministic MLP head (Fan et al. stand-in)
     published_as: Fan et al.
-    overrides: {model.head: deterministic_mlp, eval.select: mode}
+    overrides: {model.head: deterministic_mlp}  # a Dirac: its best of 100 is its mode
   - name: InterShape
     published_only: true
     note: not re-implemented (needs ground-truth bone lengths); shown as published
