@@ -54,14 +54,16 @@ def test_list_reports_last_reproduction(toy_project, capsys):
 def test_list_of_repo_marks_unspecified_tables():
     proc = run("list", cwd=REPO)
     assert proc.returncode == 0, proc.stderr
-    assert "not yet reproducible" in proc.stdout
     # every table that has a spec is listed with its rows, not as "no spec yet" (a shadowed name once hid every
-    # table after the first one)
+    # table after the first one); a thesis table without one is marked
     from hands.harness.spec import available_specs
+    from hands.registry import THESIS_TABLES
 
+    specs = available_specs(REPO / "experiments")
     lines = {line.split()[0]: line for line in proc.stdout.splitlines()[1:] if line.strip()}
-    for table in available_specs(REPO / "experiments"):
-        assert "not yet reproducible" not in lines[table], lines[table]
+    assert set(THESIS_TABLES) <= set(lines)
+    for table in THESIS_TABLES:
+        assert ("not yet reproducible" in lines[table]) == (table not in specs), lines[table]
 
 
 def test_exit_codes(toy_project):
