@@ -30,6 +30,9 @@ def cache_dir(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def splits(cache_dir):
+    from hands.data.cache import MEMORY
+
+    MEMORY.clear()  # an earlier test of the session may hold these splits in memory: then nothing is written to disk
     return syn.make_frames(TINY, cache_dir=cache_dir, seed=0)
 
 
