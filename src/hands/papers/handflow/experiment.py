@@ -46,7 +46,7 @@ VIEW_KEY = {
 
 def _data(config: dict[str, Any], context: Any) -> dict[str, Any]:
     """``{"train", "test"}`` crops: synthetic, or the user's InterHand2.6M-format folder."""
-    data = {k: v for k, v in config["data"].items()}
+    data = config["data"]
     if context.data_dir is not None:
         from hands.papers.handflow.interhand import read_interhand
 

@@ -97,9 +97,10 @@ def mmd_bars(
 
 
 def _project(points: np.ndarray, K: np.ndarray) -> np.ndarray:
-    """``(..., 3)`` camera frame -> ``(..., 2)`` pixels (depth clipped at 1 mm)."""
-    z = np.maximum(points[..., 2:3], 1e-3)
-    return (points[..., :2] / z) @ K[:2, :2].T + K[:2, 2]
+    """``(..., 3)`` camera frame -> ``(..., 2)`` pixels (depth clipped at 1 mm; :func:`hands.models.camera.project`)."""
+    from hands.models.camera import project
+
+    return project(np.concatenate([points[..., :2], np.maximum(points[..., 2:3], 1e-3)], axis=-1), K)
 
 
 def _rotate_y(points: np.ndarray, centre: np.ndarray, degrees: float) -> np.ndarray:

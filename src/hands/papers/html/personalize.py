@@ -228,9 +228,10 @@ def texel_points(vertices: np.ndarray, faces: np.ndarray, atlas: tuple[np.ndarra
 
 # ------------------------------------------------------------------------------------------------ geometry
 def _project(points: np.ndarray, K: np.ndarray) -> np.ndarray:
-    """``(N, 3)`` camera-frame metres -> ``(N, 2)`` pixels ``(u, v)``."""
-    uvw = points @ K.T
-    return uvw[:, :2] / uvw[:, 2:3]
+    """``(N, 3)`` camera-frame metres -> ``(N, 2)`` pixels ``(u, v)`` (:func:`hands.models.camera.project`)."""
+    from hands.models.camera import project
+
+    return project(points, K)
 
 
 def _project_jacobian(points: np.ndarray, K: np.ndarray) -> np.ndarray:

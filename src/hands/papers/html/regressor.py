@@ -102,11 +102,11 @@ def decode(out: Tensor, K: Tensor, image_px: int, hand_model: Any) -> dict[str, 
 
 
 def _project(points: Tensor, K: Tensor) -> Tensor:
-    """Pinhole projection ``(B, N, 3)`` -> ``(B, N, 2)`` pixels (depth floored at 1 cm; skew ignored: K[0, 1] = 0)."""
-    z = points[..., 2].clamp_min(1e-2)
-    u = K[:, None, 0, 0] * points[..., 0] / z + K[:, None, 0, 2]
-    v = K[:, None, 1, 1] * points[..., 1] / z + K[:, None, 1, 2]
-    return torch.stack([u, v], dim=-1)
+    """Pinhole projection ``(B, N, 3)`` -> ``(B, N, 2)`` pixels, depth floored at 1 cm
+    (:func:`hands.models.camera.project`)."""
+    from hands.models.camera import project
+
+    return project(torch.cat([points[..., :2], points[..., 2:].clamp_min(1e-2)], dim=-1), K[:, None])
 
 
 def loss_terms(
@@ -186,7 +186,7 @@ class _Batches(torch.utils.data.IterableDataset):
         while True:
             i = rng.integers(0, len(f.rgb), self.batch_size)
             yield {
-                "rgb": (torch.from_numpy(np.ascontiguousarray(f.rgb[i])).float().permute(0, 3, 1, 2) / 255.0).contiguous(),
+                "rgb": torch.from_numpy(np.ascontiguousarray(f.rgb[i])).float().permute(0, 3, 1, 2) / 255.0,
                 "K": torch.from_numpy(np.ascontiguousarray(f.K[i])).float(),
                 "xyz": torch.from_numpy(np.ascontiguousarray(f.xyz[i])).float(),
                 "mask": torch.from_numpy(np.ascontiguousarray(f.mask[i])),
@@ -207,7 +207,7 @@ def predict(module: RegressorModule, frei: Any, batch_size: int = 64) -> dict[st
     kps, verts = [], []
     with torch.no_grad():
         for a in range(0, len(frei.rgb), batch_size):
-            rgb = torch.from_numpy(np.ascontiguousarray(frei.rgb[a : a + batch_size])).float().permute(0, 3, 1, 2).contiguous()
+            rgb = torch.from_numpy(np.ascontiguousarray(frei.rgb[a : a + batch_size])).float().permute(0, 3, 1, 2)
             K = torch.from_numpy(np.ascontiguousarray(frei.K[a : a + batch_size])).float()
             pred = decode(module.net(rgb / 255.0), K, module.image_px, module.hand_model)
             kps.append(pred["keypoints"].double().numpy())
