@@ -48,14 +48,14 @@ profiles:
       model: {width: 8, blocks: [1, 1, 1, 1]}
       train: {steps: 40, batch_size: 8}
   full:
-    # NOT yet run: a first sizing for 2 cores
+    # run at 4000 steps: ~30 min wall on 2 cores (2000 steps: 14 min, training loss still falling)
     seeds: 3
     jobs: 2
     overrides:
       data: {image_px: 64, n_train: 2048, n_test: 256}
       texture: {n_subjects: 51, texture_px: 32, components: 20}
       model: {width: 8}
-      train: {steps: 2000, batch_size: 16}
+      train: {steps: 4000, batch_size: 16}  # 31 epochs of 2048 images (A.13: 200 epochs of 32,560); 2000 steps had not converged
 claims:
   - {kind: less, a: Regressor + photometric loss (HTML), b: ["Regressor, keypoint losses + priors (w/o photometric)"], column: KP Error, factor: 1.02, text: "the photometric loss gives an equal or better keypoint error (<= 1.02 x without it)", source: "7.4 / A.13: MAKE 1.11 cm with vs 1.14 cm without the photometric loss"}
   - {kind: less, a: Regressor + photometric loss (HTML), b: ["Regressor, keypoint losses + priors (w/o photometric)"], column: Mesh Error, factor: 1.02, text: "the photometric loss gives an equal or better mesh error (<= 1.02 x without it)", source: "7.4 / A.13: MAVE 1.10 cm with vs 1.14 cm without the photometric loss"}

@@ -13,7 +13,7 @@ Config (a row config; missing keys take :data:`DEFAULTS`, ``loss`` takes
   arguments ``model.head_kwargs`` (``{}``, e.g. ``{"p": 0.5}`` for MC-dropout). Before the first step the head is
   initialised from the data (:func:`initialize_head`): the flow's ActNorm layers (GLOW's data-dependent init), and
   for the baselines that run a flow at ``z = 0`` the same init, so that every head starts near the mean ψ (a
-  zero ψ would put the hands ~100 m away, :data:`~hands.papers.handflow.psi.MIN_SCALE`).
+  zero ψ, ``ln s = 0``, would put the hands at the wrong depth with every joint error large).
 * ``model.hand_model`` (``"builtin"``): the :class:`~hands.models.two_hands.TwoHandModel` source of ``J(ψ)``.
 * ``train.steps`` (2000), ``train.batch_size`` (16), ``train.lr`` (1e-4) and ``train.weight_decay`` (1e-4) of
   AdamW (A.7; the other AdamW settings PyTorch's defaults), ``train.seed`` (0: the batch stream, the choice of the

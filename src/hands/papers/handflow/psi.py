@@ -13,13 +13,18 @@ Layout (float, ``PSI_DIM = 218``): ψ = ``[ψ_right, ψ_left]`` (the chapter's h
   the crop's left edge ``u = -0.5`` and ``t = 1`` its right edge ``u = W - 0.5``). The origin is the crop's
   centre, not the principal point ``K[:2, 2]``: the network sees only the crop, so ``t`` is what it can read
   from the image whatever the intrinsics.
-* ``s`` (1): the perspective scale ``s = f_x / (z_wrist W)`` ("image widths per metre"; ``z_wrist`` in metres).
+* ``ln s`` (1): the natural log of the perspective scale ``s = f_x / (z_wrist W)`` ("image widths per metre";
+  ``z_wrist`` in metres). The thesis's ψ holds ``s``; the flow here models ``ln s`` so that every value of ψ is a
+  hand in front of the camera with a gradient: with ``s`` itself a sample's ``s <= 0`` had to be floored, and a
+  floored sample (a hand ~100 m away) got no gradient back from ``L_J2D``, so the flow's samples drifted there
+  and stayed (measured: median sample 3 m from its image's mode). ``split_psi`` returns both ``log_s`` and ``s``.
 
 ``W`` is the crop's side in pixels (``image_px``, square crops). :func:`joints_from_psi` places each hand so that
 its wrist is at the back-projection of ``t`` at depth ``z = f_x / (s W)`` (:func:`hands.models.camera.unproject`
-with the crop's ``K``); ``s`` is floored at :data:`MIN_SCALE` there, so that an untrained network's output cannot
-put a hand behind the camera. Typical magnitudes: θ in ``[-1, 1]``, β ~ N(0, 1), t in ``[-1, 1]``, s ~ 1-3 for a
-hand 0.3-1 m away in a crop of ~50° field of view, so every part of ψ is O(1) for the flow.
+with the crop's ``K``); ``ln s`` is clamped to ``±`` :data:`MAX_LOG_SCALE` there (float32 overflow only: hands
+between 1e-9 and 1e9 image widths per metre). Typical magnitudes: θ in ``[-1, 1]``, β ~ N(0, 1), t in
+``[-1, 1]``, s ~ 1-3 (``ln s`` ~ 0-1.1) for a hand 0.3-1 m away in a crop of ~50° field of view, so every part of
+ψ is O(1) for the flow.
 
 Example:
     >>> import torch
@@ -53,7 +58,7 @@ from hands.models.rotations import (
 )
 
 __all__ = [
-    "MIN_SCALE",
+    "MAX_LOG_SCALE",
     "N_BETAS",
     "N_ROT",
     "PSI_DIM",
@@ -69,8 +74,8 @@ N_ROT = 16  # global orientation + MANO's 15 joints
 N_BETAS = 10
 PSI_HAND = 6 * N_ROT + N_BETAS + 2 + 1  # 109
 PSI_DIM = 2 * PSI_HAND  # 218
-#: floor on the perspective scale ``s`` where ψ is turned into a hand (image widths per metre)
-MIN_SCALE = 1e-2
+#: bound on ``|ln s|`` where ψ is turned into a hand (keeps ``exp`` finite in float32; never reached by real hands)
+MAX_LOG_SCALE = 20.0
 # per-hand slices
 THETA = slice(0, 6 * N_ROT)
 BETA = slice(6 * N_ROT, 6 * N_ROT + N_BETAS)
@@ -103,7 +108,8 @@ def split_psi(psi: Tensor) -> dict[str, Tensor]:
         psi: ``(B, 218)``.
 
     Returns:
-        ``theta (B, 2, 16, 6)``, ``betas (B, 2, 10)``, ``t (B, 2, 2)``, ``s (B, 2)`` (views of ``psi``).
+        ``theta (B, 2, 16, 6)``, ``betas (B, 2, 10)``, ``t (B, 2, 2)``, ``log_s (B, 2)`` (views of ``psi``) and
+        ``s = exp(log_s) (B, 2)``.
     """
     if psi.dim() != 2 or psi.shape[1] != PSI_DIM:
         raise ValueError(f"psi must be (B, {PSI_DIM}), got {tuple(psi.shape)}")
@@ -112,7 +118,8 @@ def split_psi(psi: Tensor) -> dict[str, Tensor]:
         "theta": h[..., THETA].reshape(psi.shape[0], 2, N_ROT, 6),
         "betas": h[..., BETA],
         "t": h[..., T],
-        "s": h[..., S][..., 0],
+        "log_s": h[..., S][..., 0],
+        "s": h[..., S][..., 0].exp(),
     }
 
 
@@ -157,7 +164,7 @@ def psi_from_params(
     s = fx / (z * w)
     rot = axis_angle_to_matrix(torch.cat([go, po], dim=2).reshape(n, 2, N_ROT, 3))
     theta = matrix_to_rotation_6d(rot).reshape(n, 2, 6 * N_ROT)
-    psi = torch.cat([theta, b_, t, s[..., None]], dim=2).reshape(n, PSI_DIM)
+    psi = torch.cat([theta, b_, t, s.log()[..., None]], dim=2).reshape(n, PSI_DIM)
     return psi.detach().cpu().numpy().astype(np.float32) if numpy_in else psi
 
 
@@ -172,7 +179,7 @@ def _posed(psi: Tensor, K: Tensor, model: Any, image_px: int, name: str) -> tupl
     c = (w - 1.0) / 2.0
     uv = c + parts["t"] * (w / 2.0)  # (B, 2, 2) pixels
     fx, fy = K[:, None, 0, 0], K[:, None, 1, 1]
-    z = fx / (w * parts["s"].clamp_min(MIN_SCALE))  # (B, 2) metres
+    z = fx / (w * parts["log_s"].clamp(-MAX_LOG_SCALE, MAX_LOG_SCALE).exp())  # (B, 2) metres
     y = (uv[..., 1] - K[:, None, 1, 2]) / fy * z
     x = (uv[..., 0] - K[:, None, 0, 2] - K[:, None, 0, 1] * y / z) / fx * z
     target = torch.stack([x, y, z], dim=-1)  # (B, 2, 3) the wrist, camera frame
