@@ -7,7 +7,9 @@ description: >-
   (lower is better). A deterministic method is a Dirac distribution (its prediction repeated). The baselines reuse
   HandFlowNet's encoder and flow network (A.10): MC-dropout (p = 0.5 at inference), Gaussian (mu, Sigma), VAE
   (latent 256, KL 4e-4); the two deterministic rows stand in for InterNet and Fan et al. Mean std = the mean
-  standard deviation of the sampled joint positions (mm).
+  standard deviation of the sampled joint positions (mm). Global k_xy (not in the thesis) is the cross term of Eq. A.6, the
+  kernel-averaged mean k(sample, annotation) without alignment: near 0 when the samples lie beyond the widest
+  kernel's reach of every annotation, and then MMD² ranks nothing but the spread of the samples.
 rows:
   - name: HandFlowNet
     published_as: HandFlowNet
@@ -31,6 +33,7 @@ columns:
   - {key: mmd_rrr, label: RRR, unit: "MMD²", better: lower, decimals: 3}
   - {key: mmd_rr, label: RR, unit: "MMD²", better: lower, decimals: 3}
   - {key: sample_std_mm, label: Mean std, unit: mm, better: higher, decimals: 1}
+  - {key: cross_global, label: "Global k_xy", unit: "", better: higher, decimals: 3}
 claims:
   - {kind: best, row: HandFlowNet, column: Global, source: "6.4.5 (Table 6.2): the proposed method best matches the ground-truth distribution, notably on Global"}
   - {kind: best, row: HandFlowNet, column: RRR, source: "6.4.5 (Table 6.2): ... and RRR"}
@@ -54,13 +57,14 @@ profiles:
       train: {steps: 60, batch_size: 8, lr: 1.0e-3}
       eval: {n_samples: 20}
   full:
-    # NOT yet run: a first sizing for 2 cores (rows shared by the four tables train once)
+    # 3 seeds x 12 trained models (rows shared by the four tables train once); ~60 min on 2 cores
     seeds: 3
     jobs: 2
     overrides:
-      data: {image_px: 64, n_train_sequences: 8, n_test_sequences: 2, frames_per_sequence: 8, n_views: 8}
-      multihands: {n_train: 10, n_test: 100}
-      train: {steps: 1500, batch_size: 16, lr: 1.0e-3}
+      data: {image_px: 32, n_train_sequences: 32, n_test_sequences: 4, frames_per_sequence: 2, n_views: 8}
+      multihands: {n_train: 4, n_test: 100}
+      model: {width: 16, feat_dim: 128, flow_blocks: 4, flow_hidden: 128}
+      train: {steps: 1000, batch_size: 16, lr: 1.0e-3}
       eval: {n_samples: 100}
 published:
   source: thesis Table 6.2 (experiments/published/table-6.2.csv)

@@ -4,7 +4,9 @@ paper: handflow
 description: >-
   MMD² (Eq. A.6, as Table 6.2) of HandFlowNet trained without one loss term or without the MultiHands annotations
   (L_nll and L_DetMag on the single ground truth only). Mean std = mean standard deviation of the sampled joint
-  positions (mm; the thesis: 18 mm without L_DetMag, 31 mm with it).
+  positions (mm; the thesis: 18 mm without L_DetMag, 31 mm with it). Global k_xy (not in the thesis) is the cross term of Eq. A.6, the
+  kernel-averaged mean k(sample, annotation) without alignment: near 0 when the samples lie beyond the widest
+  kernel's reach of every annotation, and then MMD² ranks nothing but the spread of the samples.
 rows:
   - name: HandFlowNet
     published_as: HandFlowNet
@@ -31,6 +33,7 @@ columns:
   - {key: mmd_rrr, label: RRR, unit: "MMD²", better: lower, decimals: 3}
   - {key: mmd_rr, label: RR, unit: "MMD²", better: lower, decimals: 3}
   - {key: sample_std_mm, label: Mean std, unit: mm, better: higher, decimals: 1}
+  - {key: cross_global, label: "Global k_xy", unit: "", better: higher, decimals: 3}
 claims:
   - {kind: better, a: HandFlowNet, b: [w.o. MultiHands], column: Global, source: "6.4.6: multiple annotations in L_nll and L_DetMag further improve the MMD"}
   - {kind: better, a: HandFlowNet, b: [w.o. L_DetMag], column: Global, source: "6.4.6 (Table 6.3): every loss helps"}
@@ -58,13 +61,14 @@ profiles:
       train: {steps: 60, batch_size: 8, lr: 1.0e-3}
       eval: {n_samples: 20}
   full:
-    # NOT yet run: a first sizing for 2 cores (rows shared by the four tables train once)
+    # 3 seeds x 12 trained models (rows shared by the four tables train once); ~60 min on 2 cores
     seeds: 3
     jobs: 2
     overrides:
-      data: {image_px: 64, n_train_sequences: 8, n_test_sequences: 2, frames_per_sequence: 8, n_views: 8}
-      multihands: {n_train: 10, n_test: 100}
-      train: {steps: 1500, batch_size: 16, lr: 1.0e-3}
+      data: {image_px: 32, n_train_sequences: 32, n_test_sequences: 4, frames_per_sequence: 2, n_views: 8}
+      multihands: {n_train: 4, n_test: 100}
+      model: {width: 16, feat_dim: 128, flow_blocks: 4, flow_hidden: 128}
+      train: {steps: 1000, batch_size: 16, lr: 1.0e-3}
       eval: {n_samples: 100}
 published:
   source: thesis Table 6.3 (experiments/published/table-6.3.csv); mean std 18 / 31 mm from the text of 6.4.6

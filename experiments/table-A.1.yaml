@@ -63,13 +63,14 @@ profiles:
       train: {steps: 60, batch_size: 8, lr: 1.0e-3}
       eval: {n_samples: 20}
   full:
-    # NOT yet run: a first sizing for 2 cores (rows shared by the four tables train once)
+    # 3 seeds x 12 trained models (rows shared by the four tables train once); ~60 min on 2 cores
     seeds: 3
     jobs: 2
     overrides:
-      data: {image_px: 64, n_train_sequences: 8, n_test_sequences: 2, frames_per_sequence: 8, n_views: 8}
-      multihands: {n_train: 10, n_test: 100}
-      train: {steps: 1500, batch_size: 16, lr: 1.0e-3}
+      data: {image_px: 32, n_train_sequences: 32, n_test_sequences: 4, frames_per_sequence: 2, n_views: 8}
+      multihands: {n_train: 4, n_test: 100}
+      model: {width: 16, feat_dim: 128, flow_blocks: 4, flow_hidden: 128}
+      train: {steps: 1000, batch_size: 16, lr: 1.0e-3}
       eval: {n_samples: 100}
 published:
   source: thesis Table A.1 (experiments/published/table-A.1.csv); regrets from the text of 6.4.8

@@ -96,3 +96,21 @@ def test_errors():
         mmd2(np.zeros((2, 3)), np.zeros((2, 4)))
     with pytest.raises(ValueError, match="positive"):
         mmd2(np.zeros((2, 3)), np.zeros((2, 3)), [0.0])
+
+
+def test_mmd2_terms_recompose_mmd2_and_cross_term_matches_a_loop():
+    rng = np.random.default_rng(5)
+    x = rng.normal(size=(7, 2, 21, 3)) * 0.01
+    y = rng.normal(size=(5, 2, 21, 3)) * 0.01 + 0.004
+    kxx, kyy, kxy = distribution.mmd2_terms(x, y)
+    assert mmd2(x, y) == pytest.approx(kxx + kyy - 2 * kxy, abs=1e-12)
+    a, b = x.reshape(7, -1), y.reshape(5, -1)
+    loop = np.mean(
+        [np.mean([math.exp(-np.sum((u - v) ** 2) / (2 * s * s)) for u in a for v in b]) for s in DEFAULT_SIGMAS_M]
+    )
+    assert distribution.cross_kernel_mean(x, y) == pytest.approx(loop, rel=1e-10)
+    # a Dirac (one sample) is allowed, and far sets have a cross term of ~0
+    assert 0 < distribution.cross_kernel_mean(x[:1], y) <= 1
+    assert distribution.cross_kernel_mean(x, y + 1.0) < 1e-12
+    with pytest.raises(ValueError):
+        distribution.cross_kernel_mean(x, y[..., :2])

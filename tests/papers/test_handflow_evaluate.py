@@ -141,6 +141,10 @@ def test_mmd_identical_near_zero_and_grows_with_shift():
     for key in evaluate.MMD_KEYS:
         assert abs(same[key]) < 0.05
     assert same["n_mmd_images"] == 2
+    # the cross term k_xy: high for matching 1-mm sets, ~0 once the sets are farther apart than the kernels reach
+    far = mmd2_table(x, y + 100 * MM, acc)
+    assert same["cross_global"] > 0.5 and far["cross_global"] < 1e-3
+    assert far["cross_rr"] == pytest.approx(same["cross_rr"])
     vals = [mmd2_table(x, y + d * MM, acc)["mmd2_global"] for d in (1.0, 3.0, 10.0)]
     assert same["mmd2_global"] < vals[0] < vals[1] < vals[2]
     # a shift of both hands together is removed by the RRR and RR alignments

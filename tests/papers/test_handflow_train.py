@@ -295,9 +295,27 @@ def test_loss_terms_switchable_and_finite(frames, model64):
         assert k not in loss_terms(net, batch, model64, w), k
     w = resolve_loss_config({})
     assert (w["j3d"], w["j2d"], w["detmag"], w["psi"], w["nll"], w["theta"]) == (1e2, 1e-1, 1e-3, 1.25e-3, 1e-3, 1e-1)
-    for bad in ({"nll": -1}, {"bogus": 1}, {"n_samples": 0}, {"detmag_at": "x"}):
+    for bad in ({"nll": -1}, {"bogus": 1}, {"n_samples": 0}, {"detmag_at": "x"}, {"j2d_units": "mm"}):
         with pytest.raises(ValueError):
             resolve_loss_config({"loss": bad})
+
+
+def test_l_j2d_is_in_pixels_of_the_input_crop(frames, model64):
+    """Eq. 6.8 in pixels of the crop the network sees: (W/2)^2 times the normalised-unit value; and the samples'
+    2-D spread enters it (the term that keeps samples consistent with the image, losses module docstring)."""
+    net = _tiny_net()
+    batch = _batch(frames, model64)
+    initialize_head(net.head, batch["psi"][:, 0], net.encoder(batch["rgb"]))
+    only = {**{k: 0 for k in TERMS}, "j2d": 1.0}
+    px = loss_terms(net, batch, model64, resolve_loss_config({"loss": only}), torch.Generator().manual_seed(0))
+    norm = loss_terms(
+        net, batch, model64, resolve_loss_config({"loss": {**only, "j2d_units": "normalised"}}),
+        torch.Generator().manual_seed(0),
+    )  # fmt: skip
+    w = batch["rgb"].shape[-1]
+    assert resolve_loss_config({})["j2d_units"] == "pixels"
+    assert float(px["j2d"]) == pytest.approx(float(norm["j2d"]) * (w / 2) ** 2, rel=1e-5)
+    assert float(px["j2d"]) > 0
 
 
 def test_encoder_shapes():

@@ -32,7 +32,15 @@ from scipy.spatial.distance import cdist, pdist
 from hands.metrics._utils import as_f64
 from hands.metrics.pose import align_two_hand_pose
 
-__all__ = ["DEFAULT_SIGMAS_M", "mmd2_per_kernel", "mmd2", "mmd2_two_hands", "mean_mmd2_two_hands"]
+__all__ = [
+    "DEFAULT_SIGMAS_M",
+    "mmd2_per_kernel",
+    "mmd2",
+    "mmd2_terms",
+    "mmd2_two_hands",
+    "mean_mmd2_two_hands",
+    "cross_kernel_mean",
+]
 
 DEFAULT_SIGMAS_M = np.arange(1, 101, dtype=np.float64) * 1e-3
 
@@ -117,6 +125,58 @@ def mmd2_per_kernel(x: Any, y: Any, sigmas_m: Any = DEFAULT_SIGMAS_M) -> np.ndar
         ]
     )
     return _weighted_kernel_sums(d2, weights, 1.0 / (2.0 * s * s))
+
+
+def mmd2_terms(x: Any, y: Any, sigmas_m: Any = DEFAULT_SIGMAS_M) -> tuple[float, float, float]:
+    """The three kernel-averaged terms of Eq. A.6: ``(k_xx, k_yy, k_xy)`` with ``MMD^2 = k_xx + k_yy - 2 k_xy``.
+
+    ``k_xx`` = mean of ``k(x_i, x_j)`` over ``i != j``, ``k_yy`` the same for the annotations, ``k_xy`` = mean of
+    ``k(x_i, y_j)`` over all pairs; each averaged over ``sigmas_m`` (dimensionless, in ``[0, 1]``). ``k_xy`` is the
+    only term that compares the prediction with the annotations: when it is ~0 (samples farther from every
+    annotation than the widest kernel sees), ``MMD^2`` only measures how spread out each set is.
+
+    Args: as :func:`mmd2_per_kernel`.
+    """
+    a, b = _samples(x, "x"), _samples(y, "y")
+    if a.shape[1] != b.shape[1]:
+        raise ValueError(f"x and y: expected the same dimension d, got {a.shape[1]} and {b.shape[1]}")
+    s = as_f64(sigmas_m, "sigmas_m").ravel()
+    if s.size == 0 or np.any(s <= 0):
+        raise ValueError("sigmas_m: expected a non-empty array of positive values")
+    g = 1.0 / (2.0 * s * s)
+    n = a.shape[0]
+
+    def mean_kernel(d2: np.ndarray) -> float:
+        return float(np.mean(_weighted_kernel_sums(d2, np.full(d2.size, 1.0 / d2.size), g)))
+
+    return (
+        mean_kernel(pdist(a, "sqeuclidean")) if n > 1 else 1.0,
+        mean_kernel(pdist(b, "sqeuclidean")),
+        mean_kernel(cdist(a, b, "sqeuclidean").ravel()),
+    )
+
+
+def cross_kernel_mean(x: Any, y: Any, sigmas_m: Any = DEFAULT_SIGMAS_M) -> float:
+    """``k_xy`` of :func:`mmd2_terms`: the kernel-averaged mean ``k(x_i, y_j)`` over all sample-annotation pairs.
+
+    Unlike the other two terms it is defined for a single sample (a Dirac) or a single annotation.
+
+    Args:
+        x: ``(n, d)`` or ``(n, ...)`` samples, metres, ``n >= 1``.
+        y: ``(m, d)`` or ``(m, ...)`` annotations, metres, ``m >= 1``.
+        sigmas_m: ``(S,)`` metres.
+    """
+    a, b = as_f64(x, "x"), as_f64(y, "y")
+    if a.ndim < 2 or b.ndim < 2 or a.shape[0] < 1 or b.shape[0] < 1:
+        raise ValueError(f"x, y: expected shapes (n, d) and (m, d) with n, m >= 1, got {a.shape}, {b.shape}")
+    a, b = a.reshape(a.shape[0], -1), b.reshape(b.shape[0], -1)
+    if a.shape[1] != b.shape[1]:
+        raise ValueError(f"x and y: expected the same dimension d, got {a.shape[1]} and {b.shape[1]}")
+    s = as_f64(sigmas_m, "sigmas_m").ravel()
+    if s.size == 0 or np.any(s <= 0):
+        raise ValueError("sigmas_m: expected a non-empty array of positive values")
+    d2 = cdist(a, b, "sqeuclidean").ravel()
+    return float(np.mean(_weighted_kernel_sums(d2, np.full(d2.size, 1.0 / d2.size), 1.0 / (2.0 * s * s))))
 
 
 def mmd2(x: Any, y: Any, sigmas_m: Any = DEFAULT_SIGMAS_M) -> float:

@@ -103,6 +103,12 @@ METRICS = {
     "mmd_rrr": ("MMD²", "MMD², joints relative to the right wrist"),
     "mmd_rr": ("MMD²", "MMD², each hand relative to its own wrist"),
     "sample_std_mm": ("mm", "mean standard deviation of the sampled joint positions (6.4.6)"),
+    "cross_global": (
+        "",
+        "the cross term k_xy of Eq. A.6 (Global): kernel-averaged mean k(sample, annotation); ~0 = "
+        "the samples are beyond every kernel's reach and MMD² only measures the spread of each set",
+    ),
+    "cross_rrr": ("", "the cross term k_xy of Eq. A.6, RRR"),
     "ann_global_mm": ("mm", "Table 6.1: MPJPE (Global) of the mode vs the closest/farthest annotation"),
     "ann_rrr_mm": ("mm", "Table 6.1: MPJPE (RRR) vs the closest/farthest annotation"),
     "ann_rr_occluded_mm": ("mm", "Table 6.1: RR* = root-relative MPJPE over occluded joints"),

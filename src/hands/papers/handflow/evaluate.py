@@ -52,7 +52,7 @@ from typing import Any
 import numpy as np
 
 from hands.metrics._utils import as_f64
-from hands.metrics.distribution import DEFAULT_SIGMAS_M, mmd2_two_hands
+from hands.metrics.distribution import DEFAULT_SIGMAS_M, cross_kernel_mean, mmd2_two_hands
 from hands.metrics.pose import (
     ALIGNMENTS,
     align_two_hand_pose,
@@ -81,10 +81,11 @@ TABLE_6_1_KEYS = (
     "max_rr_occluded_mm",
 )
 MMD_KEYS = ("mmd2_global", "mmd2_rrr", "mmd2_rr")  # Tables 6.2 / 6.3
+CROSS_KEYS = ("cross_global", "cross_rrr", "cross_rr")  # the cross term k_xy of Eq. A.6 (diagnostic)
 TABLE_A_1_KEYS = ("best_global_mm", "best_rrr_mm", "best_rr_mm", "mode_global_mm", "mode_rrr_mm", "mode_rr_mm")
 STD_KEYS = ("mean_std_mm", "mean_std_axis_mm")
 COUNT_KEYS = ("n_images", "n_samples", "n_mmd_images", "mean_accepted")
-KEYS = TABLE_6_1_KEYS + MMD_KEYS + TABLE_A_1_KEYS + STD_KEYS + COUNT_KEYS
+KEYS = TABLE_6_1_KEYS + MMD_KEYS + CROSS_KEYS + TABLE_A_1_KEYS + STD_KEYS + COUNT_KEYS
 
 
 def _none(x: float) -> float | None:
@@ -183,13 +184,17 @@ def mmd2_table(
         sigmas_m: Gaussian kernel widths, metres (default 1..100 mm).
 
     Returns:
-        ``{"mmd2_global", "mmd2_rrr", "mmd2_rr"}`` -> MMD^2 (``None`` if no image has 2 accepted annotations) and
-        ``"n_mmd_images"`` (images used).
+        ``{"mmd2_global", "mmd2_rrr", "mmd2_rr"}`` -> MMD^2 (``None`` if no image has 2 accepted annotations),
+        ``{"cross_global", "cross_rrr", "cross_rr"}`` -> the cross term ``k_xy`` of Eq. A.6 (the kernel-averaged
+        mean ``k(sample, annotation)``, :func:`hands.metrics.distribution.cross_kernel_mean`; ~0 means that the
+        samples are beyond every kernel's reach and MMD^2 then only measures the spread of each set), mean over
+        the same images, and ``"n_mmd_images"`` (images used).
     """
     x = _dirac_or_samples(samples, mode)
     n, j = x.shape[0], x.shape[3]
     a, acc = _annotations(annotations, accepted, n, j)
     sums = dict.fromkeys(ALIGNMENTS, 0.0)
+    cross = dict.fromkeys(ALIGNMENTS, 0.0)
     used = 0
     for i in range(n):
         y = a[i][acc[i]]
@@ -198,7 +203,10 @@ def mmd2_table(
         used += 1
         for alignment in ALIGNMENTS:
             sums[alignment] += mmd2_two_hands(x[i], y, alignment, sigmas_m=sigmas_m)
+            xa, ya = align_two_hand_pose(x[i], alignment), align_two_hand_pose(y, alignment)
+            cross[alignment] += cross_kernel_mean(xa, ya, sigmas_m)
     out = {f"mmd2_{al}": (sums[al] / used if used else None) for al in ALIGNMENTS}
+    out.update({f"cross_{al}": (cross[al] / used if used else None) for al in ALIGNMENTS})
     out["n_mmd_images"] = float(used)
     return out
 

@@ -139,6 +139,8 @@ def run_row(config: dict[str, Any], context: Any) -> dict[str, float | None]:
         "mmd_rrr": scores["mmd2_rrr"],
         "mmd_rr": scores["mmd2_rr"],
         "sample_std_mm": scores["mean_std_mm"],
+        "cross_global": scores["cross_global"],
+        "cross_rrr": scores["cross_rrr"],
         "ann_global_mm": scores[f"{prefix}_global_mm"],
         "ann_rrr_mm": scores[f"{prefix}_rrr_mm"],
         "ann_rr_occluded_mm": scores[f"{prefix}_rr_occluded_mm"],

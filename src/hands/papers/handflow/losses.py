@@ -15,8 +15,10 @@ batch of a per-image value:
   once (fixed for the whole training, :class:`~hands.papers.handflow.module.CropSet`).
 * ``j3d`` (6.7): ``sum_i ||J(f_v(0))_i - P3D_i||²`` over the 42 valid joints, **metres** (camera frame), against
   the joints of the same chosen annotation.
-* ``j2d`` (6.8): ``sum_i η_i ||Π(J(ψ)_i) - P2D_i||²`` over the visible joints, in **normalised crop units**
-  (pixels / (W/2), the crop spans [-1, 1]), averaged over the mode and ``loss.n_samples`` (2) samples.
+* ``j2d`` (6.8): ``sum_i η_i ||Π(J(ψ)_i) - P2D_i||²`` over the visible joints, in **pixels of the network's
+  input crop** (``loss.j2d_units = "pixels"``, the default: P2D are "the 2D joint position annotations", pixels
+  of the image the network sees) or in normalised crop units (``"normalised"``: pixels / (W/2), the crop spans
+  [-1, 1]), averaged over the mode and ``loss.n_samples`` (2) samples.
 * ``theta`` (6.9): ``sum_{A ∈ θ} ||AᵀA - I||²_F`` over the 32 6-D rotations, averaged over the same predictions.
 * ``kl`` (A.10, the VAE baseline only): ``KL(q(c | v) || N(0, I))`` of :class:`~hands.papers.handflow.heads.VAEHead`.
 
@@ -25,16 +27,26 @@ the head has a density / a sampling Jacobian (flow, Gaussian), every other term 
 
 Units and weights. A.7 gives the weights, not the units; they are chosen so that the weighted terms keep the
 magnitudes the weights imply: with metres, a 2 cm joint error gives ``L_J3D = 42 x 4e-4 = 0.017`` and
-``λ_J3D L_J3D = 1.7`` (millimetres would make it 1.7e6 and swamp every other term); normalised 2D units make
-``L_J2D`` independent of the crop size (32 px here, 224 in the thesis): 3 % of the crop per joint gives
-``λ_J2D L_J2D = 0.1 x 42 x 9e-4 = 0.004`` (so the 2D term refines a pose the 3D term has placed); ``L_nll`` of a
+``λ_J3D L_J3D = 1.7`` (millimetres would make it 1.7e6 and swamp every other term); ``L_nll`` of a
 218-dimensional ψ is O(100) (``218/2 ln 2π = 200`` for a unit Gaussian), hence its small ``λ_nll = 1e-3``;
 ``L_ψ`` is O(1-100) (the 218 values are O(1), :mod:`hands.papers.handflow.psi`).
+
+Why ``L_J2D`` is in pixels. ``L_nll + L_DetMag`` with equal weights (A.7) do not bound the spread of the samples:
+for a flow that is affine in a direction, ``L_DetMag`` at the samples cancels the log-determinant of ``L_nll``,
+and what is left, ``½|f_v^{-1}(ψ*)|²``, falls as the flow widens. The terms on the samples (``L_J2D``, and
+``L_θ`` for the rotations) are what keeps the samples consistent with the image (6.2.3: "the 2D position of
+visible joints should be the same for the mode and the samples"). In normalised units (``λ_J2D L_J2D`` ~0.004 for
+3 % of the crop) that bound is far too weak: measured with 512 crops, 32 px, 600 steps
+(``benchmarks/probe_handflow_spread.py``), the samples' median joint lay ~1 m from its image's
+mode (β and ``ln s`` spread by ~3.5 and ~2.4); in pixels of the 32-px crop the samples' mean joint std is 39 mm
+and the best of 50 samples 69 mm from the ground truth (Global), the mode unchanged. The unit is the literal
+reading of Eq. 6.8, not a value chosen for a table.
 
 Config ``config["loss"]`` (missing keys take :data:`LOSS_DEFAULTS`): one weight per term (``nll``, ``detmag``,
 ``psi``, ``j3d``, ``j2d``, ``theta``, ``kl`` = 4e-4); a weight of 0, ``False`` or ``None`` switches the term off
 (it is then not computed at all, e.g. the ablation rows "w.o. L_DetMag"); ``n_samples`` (2): samples for
-``j2d``/``theta``/``detmag``; ``detmag_at`` (``"samples"`` or ``"annotations"``).
+``j2d``/``theta``/``detmag``; ``detmag_at`` (``"samples"`` or ``"annotations"``); ``j2d_units`` (``"pixels"``
+or ``"normalised"``).
 """
 
 from __future__ import annotations
@@ -70,8 +82,10 @@ LOSS_DEFAULTS: dict[str, Any] = {
     **CONFIG_LOSS,  # nll 1e-3, detmag 1e-3, psi 1.25e-3, j3d 1e2, j2d 1e-1, theta 1e-1, kl 4e-4 (config.py)
     "n_samples": 2,
     "detmag_at": "samples",
+    "j2d_units": "pixels",
 }
 DETMAG_AT = ("samples", "annotations")
+J2D_UNITS = ("pixels", "normalised")
 MIN_DEPTH = 1e-2  # metres: depths are floored here where joints are projected (an untrained net's odd hands)
 
 
@@ -99,6 +113,8 @@ def resolve_loss_config(config: dict[str, Any] | None) -> dict[str, Any]:
     out["n_samples"] = int(out["n_samples"])
     if out["detmag_at"] not in DETMAG_AT:
         raise ValueError(f"loss.detmag_at must be one of {DETMAG_AT}, got {out['detmag_at']!r}")
+    if out["j2d_units"] not in J2D_UNITS:
+        raise ValueError(f"loss.j2d_units must be one of {J2D_UNITS}, got {out['j2d_units']!r}")
     return out
 
 
@@ -253,6 +269,8 @@ def loss_terms(
         j = joints_from_psi(p.reshape(-1, PSI_DIM), batch["K"].repeat_interleave(p.shape[1], 0), model, image_px)
         uv = project_normalised(j.reshape(b, p.shape[1], 2, 21, 3), batch["K"], image_px)
         target = (batch["joints2d"].to(uv) - (image_px - 1) / 2.0) / (image_px / 2.0)
+        if weights["j2d_units"] == "pixels":
+            uv, target = uv * (image_px / 2.0), target * (image_px / 2.0)
         terms["j2d"] = l_j2d(uv, target, batch["visible"] & batch["valid"])
     if "theta" in on:
         terms["theta"] = l_theta(torch.stack(preds, dim=1))
