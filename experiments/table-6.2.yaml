@@ -57,14 +57,14 @@ profiles:
       train: {steps: 60, batch_size: 8, lr: 1.0e-3}
       eval: {n_samples: 20}
   full:
-    # 3 seeds x 12 trained models (rows shared by the four tables train once); ~60 min on 2 cores
+    # 3 seeds x 12 trained models (rows shared by the four tables train once), sized for ~60 min on 2 cores
     seeds: 3
     jobs: 2
     overrides:
       data: {image_px: 32, n_train_sequences: 32, n_test_sequences: 4, frames_per_sequence: 2, n_views: 8}
       multihands: {n_train: 4, n_test: 100}
       model: {width: 16, feat_dim: 128, flow_blocks: 4, flow_hidden: 128}
-      train: {steps: 1000, batch_size: 16, lr: 1.0e-3}
+      train: {steps: 600, batch_size: 16, lr: 1.0e-3}
       eval: {n_samples: 100}
 published:
   source: thesis Table 6.2 (experiments/published/table-6.2.csv)
