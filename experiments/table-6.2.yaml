@@ -38,6 +38,10 @@ claims:
   - {kind: best, row: HandFlowNet, column: Global, source: "6.4.5 (Table 6.2): the proposed method best matches the ground-truth distribution, notably on Global"}
   - {kind: best, row: HandFlowNet, column: RRR, source: "6.4.5 (Table 6.2): ... and RRR"}
   - {kind: better, a: HandFlowNet, b: ["Deterministic flow head, z = 0 (InterNet stand-in)", "Deterministic MLP head (Fan et al. stand-in)"], column: Global, text: "the deterministic regressors (Dirac distributions) have a higher Global MMD than HandFlowNet", source: "6.4.5: deterministic methods fail to account for ground-truth variability: one of the worst MMD"}
+figures:
+  - {kind: bars}
+  - {kind: image, row: HandFlowNet, artifact: samples, title: "Fig. 6.5-style: HandFlowNet's samples on the most occluded test crop (seed 0)"}
+  - {kind: image, row: Gaussian, artifact: samples, title: "The Gaussian baseline's samples on the same crop (seed 0)"}
 profiles:
   tiny:
     seeds: 1

@@ -42,6 +42,10 @@ claims:
   - {kind: better, a: HandFlowNet, b: [w.o. L_ψ], column: Global, source: "6.4.6 (Table 6.3): every loss helps"}
   - {kind: better, a: HandFlowNet, b: [w.o. L_θ], column: Global, source: "6.4.6 (Table 6.3): every loss helps"}
   - {kind: greater, a: HandFlowNet, b: [w.o. L_DetMag], column: Mean std, text: "L_DetMag raises the mean standard deviation of the sampled joints", source: "6.4.6: L_DetMag improves the mean std of the joint positions from 18 to 31 mm while lowering the MMD"}
+figures:
+  - {kind: bars}
+  - {kind: image, row: HandFlowNet, artifact: samples, title: "HandFlowNet's samples on the most occluded test crop (seed 0)"}
+  - {kind: image, row: w.o. L_DetMag, artifact: samples, title: "w.o. L_DetMag: samples on the same crop (seed 0)"}
 profiles:
   tiny:
     seeds: 1

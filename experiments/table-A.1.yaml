@@ -44,6 +44,9 @@ claims:
   - {kind: less, a: "View selection, best view", b: ["View selection, average view"], column: Regret, text: "the least ambiguous view has a lower regret than the average view", source: "6.4.8: regret 3.1 mm (best) vs 10.7 mm (average)"}
   - {kind: less, a: "View selection, average view", b: ["View selection, worst view"], column: Regret, text: "the average view has a lower regret than the most ambiguous view", source: "6.4.8: 10.7 mm (average) vs 15.9 mm (worst)"}
   - {kind: less, a: "View selection, best stereo pair", b: ["View selection, worst stereo pair"], column: Regret, text: "the least ambiguous stereo pair has a lower regret than the most ambiguous one", source: "6.4.8 (Fig. 6.6): best and worst stereo pairs"}
+figures:
+  - {kind: bars}
+  - {kind: image, row: "View selection, best stereo pair", artifact: view-selection, title: "Fig. 6.6-style: views and stereo pairs ranked by predicted ambiguity (first test frame, seed 0)"}
 profiles:
   tiny:
     seeds: 1

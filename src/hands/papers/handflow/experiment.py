@@ -87,8 +87,12 @@ def _network(config: dict[str, Any], sets: dict[str, Any], train_ann: Any, conte
     return shared_model(kind, key, context, build, lambda p, path: p.save(path), load_predictor)
 
 
-def _view_regret(view: str, samples: np.ndarray, mode: np.ndarray, test: Any) -> float | None:
-    """The regret (mm) of 6.4.8 for ``eval.view`` on the test crops (cameras ranked per sequence)."""
+def _view_regret(view: str, samples: np.ndarray, mode: np.ndarray, test: Any, context: Any = None) -> float | None:
+    """The regret (mm) of 6.4.8 for ``eval.view`` on the test crops (cameras ranked per sequence).
+
+    For ``eval.view = "best_pair"`` (one row per seed) it also logs the Fig. 6.6-style picture of the first test
+    sequence's first frame (image ``view-selection``): the best / worst view and stereo pair by predicted ambiguity.
+    """
     from hands.papers.handflow.viewselect import samples_to_world, stack_views, view_selection
 
     world_s = samples_to_world(samples, test.world_from_camera)  # (N, S, 2, 21, 3)
@@ -98,6 +102,14 @@ def _view_regret(view: str, samples: np.ndarray, mode: np.ndarray, test: Any) ->
     m, _, _ = stack_views(world_m, test.frame, test.view, test.sequence)
     g, _, _ = stack_views(gt, test.frame, test.view, test.sequence)
     out = view_selection(s, g[:, 0], mode_world=m, groups=keys[:, 0], stereo=view.endswith("pair"))
+    if view == "best_pair" and context is not None:
+        from hands.papers.handflow.figures import view_selection_figure
+
+        crops, _, _ = stack_views(test.rgb, test.frame, test.view, test.sequence)  # (F, V, H, W, 3)
+        path = Path(context.artifacts_dir) / "images" / "view-selection.png"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        view_selection_figure(path, crops[0], out, group=0, title="View selection by predicted ambiguity (6.4.8)")
+        context.log_image("view-selection", path)
     value = out[VIEW_KEY[view]]
     return None if value is None else float(value)
 
@@ -154,7 +166,7 @@ def run_row(config: dict[str, Any], context: Any) -> dict[str, float | None]:
     }
     if ev_cfg["view"] != "none":
         det = head in DETERMINISTIC
-        metrics["regret_mm"] = None if det else _view_regret(ev_cfg["view"], samples, mode, test)
+        metrics["regret_mm"] = None if det else _view_regret(ev_cfg["view"], samples, mode, test, context)
     _log(context, info, scores, test_ann, t_ann)
     _pictures(context, samples, mode, test)
     return metrics
