@@ -28,6 +28,7 @@ THESIS_TABLES: dict[str, tuple[str, str]] = {
     "6.2": ("handflow", "Predicted pose distributions in MMD"),
     "6.3": ("handflow", "HandFlow ablation on dataset and loss terms (MMD)"),
     "A.1": ("handflow", "MPJPE on InterHand2.6M"),
+    "7.6": ("html", "HTML texture model evaluation (Fig. 7.6, curves only) and personalization robustness"),
     "A.2": ("html", "FreiHAND evaluation of the photometric loss (HTML)"),
 }
 
@@ -141,7 +142,7 @@ _BUILTIN: tuple[Paper, ...] = (
         name="html",
         chapter=7,
         title=THESIS_PAPERS["html"][1],
-        tables=("A.2",),
+        tables=("7.6", "A.2"),
         run_row="hands.papers.html.experiment:run_row",
         defaults="hands.papers.html.config:DEFAULTS",
         metrics="hands.papers.html.config:METRICS",

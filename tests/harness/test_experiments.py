@@ -58,7 +58,10 @@ def test_spec_published_numbers_match_thesis_csv(table, path):
                 compared += 1
             elif value is not None:
                 assert f"{value:.2f}" in notes, f"{row} / {label} = {value} is neither in table {table} nor its notes"
-    assert compared > 0
+    if spec.published_none:  # the thesis prints no numbers (a figure of curves): nor may its CSV
+        assert not spec.published and not thesis, f"table {table} says published.none but has numbers"
+    else:
+        assert compared > 0
 
 
 @pytest.mark.parametrize("table, path", SPECS, ids=[t for t, _ in SPECS])

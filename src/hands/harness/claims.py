@@ -20,6 +20,8 @@ from hands.harness.results import ClaimResult, TableResult
 from hands.harness.spec import Claim, Column, Spec
 
 Lookup = Callable[[str, Column], float | None]
+#: ``(row, curve name) -> (x, y)`` of the curve the row logged (the mean over its finished seeds), or None.
+CurveLookup = Callable[[str, str], tuple[list[float], list[float]] | None]
 #: ``(row, column) -> (std over seeds, number of seeds)``; std is None when there is no value.
 Spread = Callable[[str, Column], tuple[float | None, int]]
 
@@ -37,6 +39,9 @@ def statement(claim: Claim, spec: Spec) -> str:
     if claim.text:
         return claim.text
     f = claim.fields
+    if claim.kind == "monotone":
+        tol = f" (up to {f['tolerance']:g} per step)" if f.get("tolerance") else ""
+        return f"{f['row']}'s {f['curve']} curve is monotonically {f['direction']}{tol}"
     col = spec.column(f["column"])
     word = "lowest" if col.better == "lower" else "highest"
     if claim.kind == "best":
@@ -58,9 +63,17 @@ def statement(claim: Claim, spec: Spec) -> str:
     raise ValueError(claim.kind)  # pragma: no cover - validated in spec.py
 
 
-def check(claim: Claim, spec: Spec, value: Lookup, published: Lookup | None = None) -> tuple[bool | None, str]:
-    """Evaluate one claim with ``value(row, column) -> mean or None``; return (verdict, the numbers)."""
+def check(
+    claim: Claim, spec: Spec, value: Lookup, published: Lookup | None = None, curve: CurveLookup | None = None
+) -> tuple[bool | None, str]:
+    """Evaluate one claim with ``value(row, column) -> mean or None``; return (verdict, the numbers).
+
+    A ``monotone`` claim reads ``curve(row, name)`` instead (None, or no ``curve``: not checkable, e.g. on the
+    published numbers, which hold no curves).
+    """
     f = claim.fields
+    if claim.kind == "monotone":
+        return _monotone(f, None if curve is None else curve(f["row"], f["curve"]))
     col = spec.column(f["column"])
     if claim.kind == "best":
         others = f.get("among") or [r.name for r in spec.rows if not r.published_only]
@@ -116,6 +129,29 @@ def check(claim: Claim, spec: Spec, value: Lookup, published: Lookup | None = No
     raise ValueError(claim.kind)  # pragma: no cover
 
 
+def _monotone(f: dict, data: tuple[list[float], list[float]] | None) -> tuple[bool | None, str]:
+    """Whether ``data = (x, y)`` never steps against ``f["direction"]`` by more than ``f["tolerance"]``.
+
+    Points with a non-finite ``y`` are left out (e.g. a generalization error past the rank of the training set);
+    fewer than 2 finite points cannot be checked. The detail names the worst step (its x and size).
+    """
+    if data is None:
+        return None, f"no {f['curve']} curve for {f['row']}"
+    pts = [(float(x), float(y)) for x, y in zip(*data, strict=True) if math.isfinite(float(y))]
+    if len(pts) < 2:
+        return None, f"{f['row']}'s {f['curve']} curve has fewer than 2 finite points"
+    sign = 1.0 if f["direction"] == "decreasing" else -1.0  # a step against the direction is sign * dy > 0
+    steps = [(sign * (b[1] - a[1]), b[0]) for a, b in zip(pts, pts[1:], strict=False)]
+    worst, at = max(steps)
+    tol = float(f.get("tolerance", 0.0))
+    ends = f"{pts[0][1]:.4g} at x={pts[0][0]:g} -> {pts[-1][1]:.4g} at x={pts[-1][0]:g}"
+    if worst <= 0:
+        return True, f"{f['row']}: {ends}, every step {f['direction'][:-3]}es"
+    word = "rise" if sign > 0 else "drop"
+    bad = sum(1 for s, _ in steps if s > tol)
+    return worst <= tol, f"{f['row']}: {ends}; largest {word} {worst:.3g} at x={at:g} ({bad} steps beyond {tol:g})"
+
+
 def _pairs(claim: Claim, spec: Spec, value: Lookup) -> list[tuple[str, str]]:
     """The (row, other row) comparisons a comparative claim's verdict rests on."""
     f = claim.fields
@@ -130,8 +166,10 @@ def _pairs(claim: Claim, spec: Spec, value: Lookup) -> list[tuple[str, str]]:
 def noise(claim: Claim, spec: Spec, value: Lookup, spread: Spread) -> tuple[bool | None, str]:
     """Whether a comparative claim's margins all exceed the seeds' pooled std (module docstring); with the worst one.
 
-    Returns (None, "") for ``within``/``range`` claims and when a compared row has fewer than 2 seeds.
+    Returns (None, "") for ``within``/``range``/``monotone`` claims and when a compared row has fewer than 2 seeds.
     """
+    if "column" not in claim.fields:
+        return None, ""
     col = spec.column(claim.fields["column"])
     factor = claim.fields.get("factor", 1.0)  # less/greater compare a with factor x b: b's spread scales too
     worst: tuple[float, float, float, str] | None = None  # (margin / spread, margin, spread, other row)
@@ -154,6 +192,19 @@ def noise(claim: Claim, spec: Spec, value: Lookup, spread: Spread) -> tuple[bool
     return ratio > 1, text
 
 
+def mean_curve(result: TableResult, row: str, name: str) -> tuple[list[float], list[float]] | None:
+    """The curve ``name`` of ``row`` averaged over its finished seeds (as the figures draw it), or None.
+
+    Seeds whose curve has another length than the first seed's are left out; a NaN at a point stays NaN.
+    """
+    data = [r.curves[name] for r in result.row_result(row).runs if r.status == "finished" and name in r.curves]
+    if not data:
+        return None
+    x = [float(v) for v in data[0]["x"]]
+    ys = [[float(v) for v in d["y"]] for d in data if len(d["y"]) == len(x)]
+    return x, [sum(col) / len(col) for col in zip(*ys, strict=True)]
+
+
 def published_lookup(spec: Spec) -> Lookup:
     return lambda name, col: spec.published_value(spec.row(name), col)
 
@@ -171,7 +222,7 @@ def evaluate(result: TableResult) -> list[ClaimResult]:
 
     out = []
     for claim in spec.claims:
-        holds, detail = check(claim, spec, reproduced)
+        holds, detail = check(claim, spec, reproduced, curve=lambda row, name: mean_curve(result, row, name))
         on_pub = None if claim.kind == "within" else check(claim, spec, published_lookup(spec))[0]
         beyond, why = noise(claim, spec, reproduced, spread) if holds else (None, "")
         if why:

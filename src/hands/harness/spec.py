@@ -46,7 +46,13 @@ CLAIM_KINDS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
     "greater": (("a", "b", "column"), ("factor",)),  # mean(a) > factor x mean(b), literally (e.g. "50x slower")
     "within": (("row", "column"), ("of_published", "abs")),  # |repro - published| <= tolerance
     "range": (("row", "column"), ("min", "max")),  # min <= repro <= max
+    # a curve the row logged (mean over seeds) never moves against ``direction`` ("decreasing" by default) by more
+    # than ``tolerance`` (curve units, default 0) from one point to the next; finite points only
+    "monotone": (("row", "curve"), ("direction", "tolerance")),
 }
+#: Claim kinds that read a logged curve instead of a column (they have no ``column``).
+CURVE_CLAIMS = ("monotone",)
+MONOTONE_DIRECTIONS = ("decreasing", "increasing")
 _CLAIM_COMMON = ("kind", "text", "source")
 FIGURE_KINDS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
     "bars": ((), ("columns", "title")),  # reproduced vs published, one panel per column
@@ -118,6 +124,9 @@ class Spec:
     published_source: str
     claims: list[Claim]
     figures: list[Figure]
+    #: ``published.none: true``: the thesis prints no numbers for this table (e.g. a figure of curves only); the
+    #: published columns read "-" and only the claims compare. Without it a spec must give >= 1 published number.
+    published_none: bool = False
     hash: str = ""
     raw: dict[str, Any] = field(default_factory=dict, repr=False)
 
@@ -329,11 +338,18 @@ def load_spec(path: str | Path) -> Spec:
     row_names = {r.name for r in rows}
     published_names = {r.published_name: r for r in rows}
     labels = {c.label for c in columns}
-    pub = ck.mapping(top["published"], "published", ("values",), ("source",))
+    pub = ck.mapping(top["published"], "published", (), ("values", "source", "none"))
     published: dict[str, dict[str, float | None]] = {}
-    values = pub["values"]
+    published_none = ck.boolean(pub.get("none", False), "published.none")
+    if "values" not in pub and not published_none:
+        raise ck.fail("published.values", "missing required key (say none: true if the thesis prints no numbers)")
+    values = pub.get("values")
+    if values is None and published_none:
+        values = {}
     if not isinstance(values, Mapping):
         raise ck.fail("published.values", f"expected a mapping, got {_kind(values)}")
+    if published_none and values:
+        raise ck.fail("published.values", "must be empty when published.none is true (the thesis prints no numbers)")
     for rname, cells in values.items():
         key = f"published.values.{rname}"
         if rname not in published_names:
@@ -345,11 +361,19 @@ def load_spec(path: str | Path) -> Spec:
             if label not in labels:
                 raise ck.fail(f"{key}.{label}", f"no column labelled '{label}'")
             published[str(rname)][str(label)] = ck.number(value, f"{key}.{label}", allow_null=True)
+    if not published_none and not any(v is not None for cells in published.values() for v in cells.values()):
+        raise ck.fail(
+            "published.values",
+            "no published number (if the thesis prints none, e.g. curves only, say published.none: true)",
+        )
+    if published_none and not ck.string(pub.get("source", ""), "published.source", allow_empty=True).strip():
+        raise ck.fail("published.source", "say where the thesis shows this table without numbers (published.none)")
     for r in rows:
         if r.published_only and not any(v is not None for v in published.get(r.published_name, {}).values()):
             raise ck.fail("published.values", f"published_only row '{r.name}' has no published number")
 
     claims: list[Claim] = []
+    curves = paper.load_curves()
     for i, item in enumerate(ck.seq(top.get("claims", []), "claims", nonempty=False)):
         key = f"claims[{i}]"
         if not isinstance(item, Mapping):
@@ -369,15 +393,27 @@ def load_spec(path: str | Path) -> Spec:
                 if not names:
                     raise ck.fail(f"{key}.{fname}", "must not be empty")
                 fields[fname] = [_claim_row(ck, n, f"{key}.{fname}", row_names, rows) for n in names]
-        label = ck.string(c["column"], f"{key}.column")
-        if label not in labels:
-            raise ck.fail(f"{key}.column", f"no column labelled '{label}'")
-        fields["column"] = label
-        for fname in ("of_published", "abs", "min", "max", "factor"):
+        if kind in CURVE_CLAIMS:
+            label = ""
+            fields["curve"] = ck.string(c["curve"], f"{key}.curve")
+            if fields["curve"] not in curves:
+                raise ck.fail(f"{key}.curve", f"paper '{paper_name}' logs no curve '{fields['curve']}'")
+            direction = ck.string(c.get("direction", "decreasing"), f"{key}.direction")
+            if direction not in MONOTONE_DIRECTIONS:
+                raise ck.fail(f"{key}.direction", f"expected 'decreasing' or 'increasing', got '{direction}'")
+            fields["direction"] = direction
+        else:
+            label = ck.string(c["column"], f"{key}.column")
+            if label not in labels:
+                raise ck.fail(f"{key}.column", f"no column labelled '{label}'")
+            fields["column"] = label
+        for fname in ("of_published", "abs", "min", "max", "factor", "tolerance"):
             if fname in c:
                 fields[fname] = ck.number(c[fname], f"{key}.{fname}")
         if "factor" in fields and not fields["factor"] > 0:
             raise ck.fail(f"{key}.factor", f"must be > 0, got {fields['factor']!r}")
+        if "tolerance" in fields and not fields["tolerance"] >= 0:
+            raise ck.fail(f"{key}.tolerance", f"must be >= 0, got {fields['tolerance']!r}")
         if kind == "within":
             if ("of_published" in c) == ("abs" in c):
                 raise ck.fail(key, "a 'within' claim needs exactly one of of_published, abs")
@@ -396,7 +432,6 @@ def load_spec(path: str | Path) -> Spec:
         )
 
     figures: list[Figure] = []
-    curves = paper.load_curves()
     for i, item in enumerate(ck.seq(top.get("figures", []), "figures", nonempty=False)):
         key = f"figures[{i}]"
         if not isinstance(item, Mapping):
@@ -435,6 +470,7 @@ def load_spec(path: str | Path) -> Spec:
         profiles=profiles,
         published=published,
         published_source=ck.string(pub.get("source", ""), "published.source", allow_empty=True),
+        published_none=published_none,
         claims=claims,
         figures=figures,
         hash=stable_hash(raw),

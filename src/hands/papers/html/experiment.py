@@ -9,6 +9,9 @@
 3. **Regressor** (:mod:`.regressor`, A.13) trained with the joint losses and priors, and the photometric loss of
    Eq. 7.7 through the textured hand layer unless ``loss.photometric`` is 0.
 4. **Scores** as FreiHAND's evaluation computes them (:func:`hands.papers.html.freieval.freihand_scores`).
+
+Rows with ``eval.kind`` ``"texture"`` or ``"personalize"`` are Table 7.6's (Fig. 7.6's texture model evaluation and
+the personalization robustness of Fig. 7.9): :mod:`hands.papers.html.fig76`.
 """
 
 from __future__ import annotations
@@ -63,7 +66,19 @@ def _subset(frei: Any, index: slice) -> Any:
 
 
 def run_row(config: dict[str, Any], context: Any) -> dict[str, float | None]:
-    """Train the regressor of ``config`` for ``context.seed`` and score it (module docstring)."""
+    """Train the regressor of ``config`` for ``context.seed`` and score it (module docstring); or, by
+    ``eval.kind``, a texture-model or personalization row of Table 7.6 (:mod:`hands.papers.html.fig76`)."""
+    kind = str(config.get("eval", {}).get("kind", "regressor"))
+    if kind == "texture":
+        from hands.papers.html.fig76 import texture_row
+
+        return texture_row(config, context)
+    if kind == "personalize":
+        from hands.papers.html.fig76 import personalize_row
+
+        return personalize_row(config, context)
+    if kind != "regressor":
+        raise ValueError(f"eval.kind: expected 'regressor', 'texture' or 'personalize', got {kind!r}")
     from hands.models.hand_model import load_hand_model
     from hands.papers.html.freieval import freihand_scores
     from hands.papers.html.regressor import predict, train_regressor

@@ -61,6 +61,7 @@ __all__ = [
     "RobustnessResult",
     "boundary_distance_px",
     "boundary_normals",
+    "degrade",
     "direct_projection",
     "extract_partial_texture",
     "fit_alpha",
@@ -818,6 +819,36 @@ class RobustnessResult:
     atlas_mask: np.ndarray | None = None
 
 
+def degrade(
+    clean: np.ndarray, hand: np.ndarray, noise: float, corruption: float, rng: np.random.Generator
+) -> np.ndarray:
+    """The noisy / corrupted input of :func:`robustness`: Gaussian noise, then random-coloured occluders.
+
+    Args:
+        clean: ``(H, W, 3)`` float image in ``[0, 1]`` (e.g. :func:`render_textured`).
+        hand: ``(H, W)`` bool hand silhouette (the occluders cover ``corruption`` of its bounding box).
+        noise: Gaussian noise std, ``[0, 1]`` units (0: none).
+        corruption: occluded fraction of the hand's box, ``[0, 1)`` (0: none).
+        rng: the random generator (drawn from in this order: noise, then the rectangles).
+
+    Returns:
+        ``(H, W, 3)`` uint8 image.
+    """
+    img = clean + rng.normal(scale=noise, size=clean.shape) if noise > 0 else np.array(clean, dtype=np.float64)
+    if corruption > 0:
+        rr, cc = np.nonzero(hand)
+        r0, r1, c0, c1 = rr.min(), rr.max() + 1, cc.min(), cc.max() + 1
+        target = corruption * (r1 - r0) * (c1 - c0)
+        covered = np.zeros(hand.shape, dtype=bool)
+        while covered[r0:r1, c0:c1].sum() < target:
+            hh = rng.integers(2, max(3, (r1 - r0) // 3))
+            ww = rng.integers(2, max(3, (c1 - c0) // 3))
+            y, x = rng.integers(r0, max(r0 + 1, r1 - hh)), rng.integers(c0, max(c0 + 1, c1 - ww))
+            img[y : y + hh, x : x + ww] = rng.uniform(0.0, 1.0, size=3)
+            covered[y : y + hh, x : x + ww] = True
+    return (np.clip(img, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
+
+
 def robustness(
     pca: Any,
     hand_model: Any,
@@ -882,19 +913,7 @@ def robustness(
     rows, images, direct, fitted = [], [], [], []
     mean_tex = np.asarray(pca.mean, dtype=np.float64)
     for noise in noise_levels:
-        img = clean + rng.normal(scale=noise, size=clean.shape) if noise > 0 else clean.copy()
-        if corruption > 0:
-            rr, cc = np.nonzero(hand)
-            r0, r1, c0, c1 = rr.min(), rr.max() + 1, cc.min(), cc.max() + 1
-            target = corruption * (r1 - r0) * (c1 - c0)
-            covered = np.zeros(hand.shape, dtype=bool)
-            while covered[r0:r1, c0:c1].sum() < target:
-                hh = rng.integers(2, max(3, (r1 - r0) // 3))
-                ww = rng.integers(2, max(3, (c1 - c0) // 3))
-                y, x = rng.integers(r0, max(r0 + 1, r1 - hh)), rng.integers(c0, max(c0 + 1, c1 - ww))
-                img[y : y + hh, x : x + ww] = rng.uniform(0.0, 1.0, size=3)
-                covered[y : y + hh, x : x + ww] = True
-        img8 = (np.clip(img, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
+        img8 = degrade(clean, hand, noise, corruption, rng)
         init = dict(p_init)
         _, _, tex_fit, _, _ = personalize(img8, hand, K, pca, hand_model, init, cfg, atlas)
         tex_dp, seen = direct_projection(img8, K, p_init, hand_model, s, atlas, cfg.visibility_tol_m)
