@@ -103,6 +103,37 @@ CASES = [
         "rows[3].overrides: a published_only row runs nothing",
     ),
     (lambda d: d.update({"data": {"noise": "loud"}}), "data.noise: expected a number, got 'loud'"),
+    # published.none: a table the thesis prints no numbers for must say so; one that forgot its numbers fails
+    (lambda d: d["published"].update({"values": {}}), "published.values: no published number (if the thesis prints"),
+    (
+        lambda d: d["published"]["values"].update({k: dict.fromkeys(v) for k, v in d["published"]["values"].items()}),
+        "published.values: no published number",
+    ),
+    (lambda d: d["published"].pop("values"), "published.values: missing required key (say none: true"),
+    (lambda d: d["published"].update({"none": True}), "published.values: must be empty when published.none is true"),
+    (lambda d: d["published"].update({"none": "yes"}), "published.none: expected true or false, got 'yes'"),
+    (
+        lambda d: d.update({"published": {"none": True}}),
+        "published.source: say where the thesis shows this table without numbers",
+    ),
+    # monotone claims read a logged curve (the toy paper logs "loss")
+    (
+        lambda d: d["claims"].append({"kind": "monotone", "row": "Full", "curve": "accuracy"}),
+        "claims[5].curve: paper 'toy' logs no curve 'accuracy'",
+    ),
+    (
+        lambda d: d["claims"].append({"kind": "monotone", "row": "Full", "curve": "loss", "direction": "up"}),
+        "claims[5].direction: expected 'decreasing' or 'increasing', got 'up'",
+    ),
+    (
+        lambda d: d["claims"].append({"kind": "monotone", "row": "Full", "curve": "loss", "tolerance": -1}),
+        "claims[5].tolerance: must be >= 0",
+    ),
+    (
+        lambda d: d["claims"].append({"kind": "monotone", "row": "Full", "curve": "loss", "column": "MSE"}),
+        "claims[5].column: unknown key",
+    ),
+    (lambda d: d["claims"].append({"kind": "monotone", "row": "Full"}), "claims[5].curve: missing required key"),
     # ranges from the paper's RANGES metadata (toy: lr > 0, epochs >= 1, noise >= 0)
     (lambda d: d["rows"][2]["overrides"]["train"].update({"lr": 0}), "rows[2].overrides.train.lr: must be > 0, got 0"),
     (
@@ -127,6 +158,22 @@ def test_malformed_spec_one_line(tmp_path, fn, expected):
     assert "\n" not in message
     assert message.startswith(str(path) + ": ") or message.startswith("table-T.1.yaml")
     assert expected in message, message
+
+
+def test_monotone_claim_and_published_none_load(tmp_path):
+    data = copy.deepcopy(BASE)
+    data["claims"].append({"kind": "monotone", "row": "Small", "curve": "loss", "tolerance": 0.01})
+    spec = load_spec(write(tmp_path, data))
+    assert spec.claims[-1].fields == {"row": "Small", "curve": "loss", "direction": "decreasing", "tolerance": 0.01}
+    assert not spec.published_none
+    data["rows"] = data["rows"][:3]  # no published_only row (it would have no number to show)
+    data["claims"] = [c for c in data["claims"] if c["kind"] != "within"]
+    data["published"] = {"source": "Fig. T.1 (curves only)", "none": True, "values": {}}
+    spec = load_spec(write(tmp_path, data))
+    assert spec.published_none and spec.published == {} and spec.published_source == "Fig. T.1 (curves only)"
+    data["claims"].append({"kind": "within", "row": "Full", "column": "MSE", "of_published": 0.1})
+    with pytest.raises(SpecError, match="claims.+row 'Full' has no published MSE to compare with"):
+        load_spec(write(tmp_path, data))
 
 
 def test_valid_spec_loads():

@@ -165,3 +165,79 @@ def test_one_seed_says_nothing_about_noise():
     result = make_result(one)
     assert all(c.beyond_noise is None and c.mark in ("✓", "✗", "?") for c in result.claims)
     assert "seed spread" not in render_markdown(result)
+
+
+# ------------------------------------------------------------------------------------------ monotone curves
+def _monotone(**fields):
+    from hands.harness.spec import Claim
+
+    return Claim(kind="monotone", fields={"row": "Full", "curve": "loss", "direction": "decreasing", **fields})
+
+
+def test_monotone_claim_on_a_logged_curve():
+    """A ``monotone`` claim reads a row's curve: it holds for a decreasing curve and fails at the first rise beyond
+    the tolerance (its place in the detail); non-finite points are left out; no curve cannot be checked."""
+    spec = load_spec(TOY_SPEC)
+    x = [1, 2, 3, 4, 5]
+
+    def curve(y):
+        return lambda row, name: (x, y) if (row, name) == ("Full", "loss") else None
+
+    holds, detail = claims.check(_monotone(), spec, None, curve=curve([5.0, 4.0, 3.5, 3.5, 1.0]))
+    assert holds is True and "every step decreases" in detail  # a tie is not a rise
+    holds, detail = claims.check(_monotone(), spec, None, curve=curve([5.0, 4.0, 4.2, 3.0, 1.0]))
+    assert holds is False and "largest rise 0.2 at x=3" in detail and "(1 steps beyond 0)" in detail
+    assert claims.check(_monotone(tolerance=0.25), spec, None, curve=curve([5.0, 4.0, 4.2, 3.0, 1.0]))[0] is True
+    assert claims.check(_monotone(direction="increasing"), spec, None, curve=curve([1.0, 2.0, 3.0, 4, 5]))[0]
+    assert claims.check(_monotone(direction="increasing"), spec, None, curve=curve([5.0, 4.0, 3, 2, 1]))[0] is False
+    nan = float("nan")
+    assert claims.check(_monotone(), spec, None, curve=curve([5.0, 4.0, 3.0, nan, nan]))[0] is True
+    assert claims.check(_monotone(), spec, None, curve=curve([5.0, nan, nan, nan, nan]))[0] is None
+    assert claims.check(_monotone(), spec, None, curve=lambda row, name: None)[0] is None
+    assert claims.check(_monotone(), spec, None)[0] is None  # e.g. on the published numbers: no curves
+    assert claims.statement(_monotone(), spec) == "Full's loss curve is monotonically decreasing"
+    assert claims.noise(_monotone(), spec, None, None) == (None, "")
+
+
+def test_monotone_claim_uses_the_mean_curve_over_seeds():
+    """Seed 0 alone rises at x = 2, the mean over the two seeds does not (the curve the figure draws)."""
+    from dataclasses import replace
+
+    result = make_result(GOOD)
+    runs = result.row_result("Full").runs
+    runs[0].curves = {"loss": {"x": [1, 2, 3], "y": [3.0, 3.1, 1.0]}}
+    runs[1].curves = {"loss": {"x": [1, 2, 3], "y": [3.0, 2.5, 1.0]}}
+    assert claims.mean_curve(result, "Full", "loss") == ([1.0, 2.0, 3.0], [3.0, 2.8, 1.0])
+    result.spec = replace(result.spec, claims=[_monotone()])
+    (verdict,) = claims.evaluate(result)
+    assert verdict.holds is True and verdict.holds_on_published is None and verdict.beyond_noise is None
+    runs[1].curves = {"loss": {"x": [1, 2, 3], "y": [3.0, 3.0, 1.0]}}
+    assert claims.evaluate(result)[0].holds is False
+
+
+# ------------------------------------------------------------------------------------------ no published numbers
+def test_table_without_published_numbers_renders_dashes_and_scores_its_claims(tmp_path):
+    """``published.none: true`` (a figure of curves only): the table loads, its published cells read –, its
+    comparative claims score on the reproduction (and say nothing about the published side)."""
+    import yaml
+
+    data = yaml.safe_load(TOY_SPEC.read_text())
+    data["published"] = {"source": "Fig. T.1, curves only", "none": True}
+    data["rows"] = [r for r in data["rows"] if not r.get("published_only")]
+    data["claims"] = [c for c in data["claims"] if c["kind"] != "within"]
+    path = tmp_path / "table-T.1.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    spec = load_spec(path)
+    assert spec.published_none and spec.published == {}
+    rows = []
+    for row in spec.rows:
+        rr = RowResult(row)
+        for seed, (mse, mae) in enumerate(GOOD[row.name]):
+            rr.runs.append(RunRecord(seed=seed, run_id=f"r{seed}", status="finished", metrics={"mse": mse, "mae": mae}))
+        rows.append(rr)
+    result = TableResult(spec, "smoke", [0, 1], rows)
+    result.claims = claims.evaluate(result)
+    assert result.score == "4/4" and all(c.holds_on_published is None for c in result.claims)
+    md = render_markdown(result)
+    assert "the thesis prints no numbers for this table (Fig. T.1, curves only)" in md
+    assert "| Full | 0.050 ± 0.014 | – | 0.180 ± 0.014 | – |" in md
