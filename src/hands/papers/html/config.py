@@ -112,6 +112,7 @@ METRICS = {
     "explained_variance": ("", "fraction of the training variance explained by the first k components (Fig. 7.6)"),
     "generalization_mad": ("", "leave-one-subject-out reconstruction MAD with k components, [0, 1] colour units"),
     "specificity_mad": ("", "MAD of k-component model samples to the nearest training texture, [0, 1] units"),
+    "texture_level": ("", "texture rows (diagnostic, no column): mean colour of the textures over the atlas, [0, 1]"),
     # Table 7.6, personalize rows: held-out subjects, against their canonical texture, [0, 1] colour units
     "completion_mad": ("", "MAD of the complete texture over the atlas (direct projection's unseen texels: the mean)"),
     "seen_mad": ("", "MAD on the texels direct projection sees (fully visible triangles of the start mesh)"),

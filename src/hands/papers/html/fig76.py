@@ -10,10 +10,18 @@ compactness / generalization (leave one subject out) / specificity (``eval.n_sam
 (:func:`.texeval.evaluate_texture_model`, all ``k = 1 .. n - 1``; ``n = 2 n_subjects`` textures). The columns read
 the curves at one ``k = max(1, round(eval.k_frac (n - 1)))`` (10 % of the components: 10 of 101 for 51 subjects):
 ``explained_variance`` (higher is better), ``generalization_mad`` and ``specificity_mad`` (lower is better). The
-full curves are logged (``compactness``, ``generalization`` for ``k <= n - 3``, ``specificity``), and two pictures:
+full curves are logged (``compactness``, ``generalization`` for ``k <= n - 3``, ``specificity``), the textures'
+mean colour as the diagnostic metric ``texture_level`` (no column), and two pictures:
 ``components.png`` (the mean and the first components, :func:`.texeval.figure_components`; A.14's Fig. A.6 for
 the model without shading removal) and ``fig-7.6.png`` (:func:`.texeval.figure_7_6` with both models of the same
 seed; the other model's curves come from the shared cache, so each is computed once per seed).
+
+What the synthetic scans show (not tuned away): the baked shading multiplies the albedo by less than 1, so the
+textures without shading removal are darker (mean colour ~0.41 vs ~0.49 with removal, 51 subjects, S = 32) and
+every absolute difference between them shrinks with it. Shading removal wins on compactness, but the absolute
+generalization and specificity MADs favour the darker, lower-contrast model; divided by the mean colour, or after
+normalising each texture's brightness, the model with shading removal is better on all three. The absolute MAD of
+the thesis is kept as the metric; ``texture_level`` is logged so that the effect can be read off every run.
 
 **personalize** (:func:`personalize_row`): the robustness of 7.3.1 / Fig. 7.9 on subjects the PCA never saw. One
 set of scans of ``n + n_val + n_test`` subjects (``n = texture.n_subjects``) is canonicalised; the PCA (first
@@ -164,6 +172,7 @@ def texture_row(config: dict[str, Any], context: Any) -> dict[str, float | None]
     work = Path(context.work_dir)
     params = {"n_subjects": n_subjects, "texture_px": S}
     textures = canonicalize(make_scans(params, seed=seed, cache_dir=context.cache_dir), params, shading_removal=sr)
+    out["texture_level"] = float(textures[:, atlas_mask(S)].mean())  # absolute MADs scale with it (module doc)
     label = "w/ sr" if sr else "w/o sr"
     context.log_image("components.png", figure_components(build_pca(textures, atlas_mask(S)), work / "components.png"))
     both = {label: c, ("w/o sr" if sr else "w/ sr"): curves_of(not sr)}
