@@ -44,11 +44,13 @@ profiles:
       texture: {n_subjects: 12, texture_px: 32, components: 20}
       personalize: {n_val: 2, n_test: 3, image_px: 64}
   full:
-    # NOT yet run: a first sizing for 2 cores (texture rows ~10 s, personalization ~0.5 s per image and seed)
+    # NOT yet run. Sizing (one core, machine loaded, per seed): the curves of one texture model ~38 s CPU (both
+    # models are needed by each texture row, computed once per seed via the cache), the personalization
+    # experiment (10 validation + 20 scored images, both methods) ~17 s: ~5 CPU-min for 3 seeds, ~3 min on 2 cores
     seeds: 3
     jobs: 2
     overrides:
-      texture: {n_subjects: 51, texture_px: 64, components: 20}
+      texture: {n_subjects: 51, texture_px: 128, components: 20}
       personalize: {n_val: 5, n_test: 10, image_px: 128}
 claims:
   - kind: better
