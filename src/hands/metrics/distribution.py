@@ -45,13 +45,31 @@ __all__ = [
 DEFAULT_SIGMAS_M = np.arange(1, 101, dtype=np.float64) * 1e-3
 
 
-def _samples(x: Any, name: str) -> np.ndarray:
+def _samples(x: Any, name: str, min_n: int = 2) -> np.ndarray:
     a = as_f64(x, name)
     if a.ndim < 2:
         raise ValueError(f"{name}: expected shape (n, d) or (n, ...), got {a.shape}")
-    if a.shape[0] < 2:
-        raise ValueError(f"{name}: the unbiased MMD needs at least 2 samples, got {a.shape[0]}")
+    if a.shape[0] < min_n:
+        if min_n == 2:
+            raise ValueError(f"{name}: the unbiased MMD needs at least 2 samples, got {a.shape[0]}")
+        raise ValueError(f"{name}: expected at least {min_n} samples, got {a.shape[0]}")
     return a.reshape(a.shape[0], -1)
+
+
+def _pair(x: Any, y: Any, sigmas_m: Any, min_n: int = 2) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``x (n, d)``, ``y (m, d)`` flattened and checked, and ``1 / (2 sigma^2)`` of the checked ``sigmas_m``."""
+    a, b = _samples(x, "x", min_n), _samples(y, "y", min_n)
+    if a.shape[1] != b.shape[1]:
+        raise ValueError(f"x and y: expected the same dimension d, got {a.shape[1]} and {b.shape[1]}")
+    s = as_f64(sigmas_m, "sigmas_m").ravel()
+    if s.size == 0 or np.any(s <= 0):
+        raise ValueError("sigmas_m: expected a non-empty array of positive values")
+    return a, b, 1.0 / (2.0 * s * s)
+
+
+def _mean_kernel(d2: np.ndarray, inv_two_sigma2: np.ndarray) -> float:
+    """Mean of ``exp(-d2 / (2 sigma^2))`` over the distances, averaged over the sigmas."""
+    return float(np.mean(_weighted_kernel_sums(d2, np.full(d2.size, 1.0 / d2.size), inv_two_sigma2)))
 
 
 # Kernel values evaluated per block (sigmas x pairs): 2^17 float64 = 1 MiB stays in cache, which measured faster
@@ -109,12 +127,7 @@ def mmd2_per_kernel(x: Any, y: Any, sigmas_m: Any = DEFAULT_SIGMAS_M) -> np.ndar
     Returns:
         ``(S,)`` MMD^2 values (dimensionless, at most 2).
     """
-    a, b = _samples(x, "x"), _samples(y, "y")
-    if a.shape[1] != b.shape[1]:
-        raise ValueError(f"x and y: expected the same dimension d, got {a.shape[1]} and {b.shape[1]}")
-    s = as_f64(sigmas_m, "sigmas_m").ravel()
-    if s.size == 0 or np.any(s <= 0):
-        raise ValueError("sigmas_m: expected a non-empty array of positive values")
+    a, b, g = _pair(x, y, sigmas_m)
     n, m = a.shape[0], b.shape[0]
     d2 = np.concatenate([pdist(a, "sqeuclidean"), pdist(b, "sqeuclidean"), cdist(a, b, "sqeuclidean").ravel()])
     weights = np.concatenate(
@@ -124,7 +137,7 @@ def mmd2_per_kernel(x: Any, y: Any, sigmas_m: Any = DEFAULT_SIGMAS_M) -> np.ndar
             np.full(n * m, -2.0 / (n * m)),
         ]
     )
-    return _weighted_kernel_sums(d2, weights, 1.0 / (2.0 * s * s))
+    return _weighted_kernel_sums(d2, weights, g)
 
 
 def mmd2_terms(x: Any, y: Any, sigmas_m: Any = DEFAULT_SIGMAS_M) -> tuple[float, float, float]:
@@ -137,22 +150,11 @@ def mmd2_terms(x: Any, y: Any, sigmas_m: Any = DEFAULT_SIGMAS_M) -> tuple[float,
 
     Args: as :func:`mmd2_per_kernel`.
     """
-    a, b = _samples(x, "x"), _samples(y, "y")
-    if a.shape[1] != b.shape[1]:
-        raise ValueError(f"x and y: expected the same dimension d, got {a.shape[1]} and {b.shape[1]}")
-    s = as_f64(sigmas_m, "sigmas_m").ravel()
-    if s.size == 0 or np.any(s <= 0):
-        raise ValueError("sigmas_m: expected a non-empty array of positive values")
-    g = 1.0 / (2.0 * s * s)
-    n = a.shape[0]
-
-    def mean_kernel(d2: np.ndarray) -> float:
-        return float(np.mean(_weighted_kernel_sums(d2, np.full(d2.size, 1.0 / d2.size), g)))
-
+    a, b, g = _pair(x, y, sigmas_m)
     return (
-        mean_kernel(pdist(a, "sqeuclidean")) if n > 1 else 1.0,
-        mean_kernel(pdist(b, "sqeuclidean")),
-        mean_kernel(cdist(a, b, "sqeuclidean").ravel()),
+        _mean_kernel(pdist(a, "sqeuclidean"), g),
+        _mean_kernel(pdist(b, "sqeuclidean"), g),
+        _mean_kernel(cdist(a, b, "sqeuclidean").ravel(), g),
     )
 
 
@@ -166,17 +168,8 @@ def cross_kernel_mean(x: Any, y: Any, sigmas_m: Any = DEFAULT_SIGMAS_M) -> float
         y: ``(m, d)`` or ``(m, ...)`` annotations, metres, ``m >= 1``.
         sigmas_m: ``(S,)`` metres.
     """
-    a, b = as_f64(x, "x"), as_f64(y, "y")
-    if a.ndim < 2 or b.ndim < 2 or a.shape[0] < 1 or b.shape[0] < 1:
-        raise ValueError(f"x, y: expected shapes (n, d) and (m, d) with n, m >= 1, got {a.shape}, {b.shape}")
-    a, b = a.reshape(a.shape[0], -1), b.reshape(b.shape[0], -1)
-    if a.shape[1] != b.shape[1]:
-        raise ValueError(f"x and y: expected the same dimension d, got {a.shape[1]} and {b.shape[1]}")
-    s = as_f64(sigmas_m, "sigmas_m").ravel()
-    if s.size == 0 or np.any(s <= 0):
-        raise ValueError("sigmas_m: expected a non-empty array of positive values")
-    d2 = cdist(a, b, "sqeuclidean").ravel()
-    return float(np.mean(_weighted_kernel_sums(d2, np.full(d2.size, 1.0 / d2.size), 1.0 / (2.0 * s * s))))
+    a, b, g = _pair(x, y, sigmas_m, min_n=1)
+    return _mean_kernel(cdist(a, b, "sqeuclidean").ravel(), g)
 
 
 def mmd2(x: Any, y: Any, sigmas_m: Any = DEFAULT_SIGMAS_M) -> float:

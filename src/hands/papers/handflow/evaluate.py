@@ -52,7 +52,7 @@ from typing import Any
 import numpy as np
 
 from hands.metrics._utils import as_f64
-from hands.metrics.distribution import DEFAULT_SIGMAS_M, cross_kernel_mean, mmd2_two_hands
+from hands.metrics.distribution import DEFAULT_SIGMAS_M, mmd2_terms
 from hands.metrics.pose import (
     ALIGNMENTS,
     align_two_hand_pose,
@@ -201,10 +201,12 @@ def mmd2_table(
         if len(y) < 2:
             continue
         used += 1
-        for alignment in ALIGNMENTS:
-            sums[alignment] += mmd2_two_hands(x[i], y, alignment, sigmas_m=sigmas_m)
-            xa, ya = align_two_hand_pose(x[i], alignment), align_two_hand_pose(y, alignment)
-            cross[alignment] += cross_kernel_mean(xa, ya, sigmas_m)
+        for alignment in ALIGNMENTS:  # Eq. A.6 as k_xx + k_yy - 2 k_xy: one set of distances for both outputs
+            k_xx, k_yy, k_xy = mmd2_terms(
+                align_two_hand_pose(x[i], alignment), align_two_hand_pose(y, alignment), sigmas_m
+            )
+            sums[alignment] += k_xx + k_yy - 2.0 * k_xy
+            cross[alignment] += k_xy
     out = {f"mmd2_{al}": (sums[al] / used if used else None) for al in ALIGNMENTS}
     out.update({f"cross_{al}": (cross[al] / used if used else None) for al in ALIGNMENTS})
     out["n_mmd_images"] = float(used)
