@@ -10,6 +10,7 @@ import importlib
 from typing import Any
 
 _LAZY = {
+    "BlockJacobian": "hands.fitting.lm",
     "solve": "hands.fitting.lm",
     "LMResult": "hands.fitting.lm",
     "STATUS": "hands.fitting.lm",

@@ -54,7 +54,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-__all__ = ["LMResult", "STATUS", "color_columns", "solve"]
+__all__ = ["BlockJacobian", "LMResult", "STATUS", "color_columns", "solve"]
 
 MODES = ("marquardt", "levenberg")
 JACOBIANS = ("auto", "forward", "reverse", "central")
@@ -92,6 +92,80 @@ class LMResult:
     history_accepted: Tensor
     n_residual_evals: int
     n_jacobian_evals: int
+
+
+@dataclass
+class BlockJacobian:
+    """A ``(B, R, P)`` Jacobian held as parameter blocks: most rows depend on one block of ``Pb`` parameters
+    (e.g. one hand), a few couple blocks. :func:`solve` forms ``J^T J`` block by block (``H`` products of
+    ``Rh x Pb`` instead of one ``R x P``; the zeros are never stored). Return it from an analytic ``jacobian``
+    callable.
+
+    Attributes:
+        blocks: ``(B, H, Rh, Pb)``: row ``k`` of block ``h`` is residual ``block_rows[h, k]``, its nonzero
+            columns ``h Pb .. (h + 1) Pb - 1``; ``P = H Pb``.
+        block_rows: ``(H, Rh)`` long, indices into the residual vector.
+        dense: ``(B, Rd, P)`` the coupling rows (``Rd`` may be 0).
+        dense_rows: ``(Rd,)`` long.
+    """
+
+    blocks: Tensor
+    block_rows: Tensor
+    dense: Tensor
+    dense_rows: Tensor
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        b, h, _, pb = self.blocks.shape
+        return b, int(self.block_rows.numel() + self.dense_rows.numel()), h * pb
+
+    def to_dense(self) -> Tensor:
+        """The plain ``(B, R, P)`` Jacobian (tests, debugging)."""
+        b, n_r, p = self.shape
+        h, pb = self.blocks.shape[1], self.blocks.shape[3]
+        out = self.blocks.new_zeros(b, n_r, p)
+        for k in range(h):
+            out[:, self.block_rows[k], k * pb : (k + 1) * pb] = self.blocks[:, k]
+        out[:, self.dense_rows] = self.dense
+        return out
+
+    def normal(self, r: Tensor) -> tuple[Tensor, Tensor]:
+        """``J^T J (B, P, P)`` and ``J^T r (B, P)`` for residuals ``r (B, R)``."""
+        b, _, p = self.shape
+        h, pb = self.blocks.shape[1], self.blocks.shape[3]
+        bt = self.blocks.transpose(-1, -2)
+        ab = bt @ self.blocks  # (B, H, Pb, Pb)
+        gb = (bt @ r[:, self.block_rows][..., None])[..., 0]  # (B, H, Pb)
+        a = self.blocks.new_zeros(b, p, p)
+        for k in range(h):
+            a[:, k * pb : (k + 1) * pb, k * pb : (k + 1) * pb] = ab[:, k]
+        g = gb.reshape(b, p)
+        if self.dense_rows.numel():
+            dt_ = self.dense.transpose(1, 2)
+            a = a + dt_ @ self.dense
+            g = g + (dt_ @ r[:, self.dense_rows][..., None])[..., 0]
+        return a, g
+
+
+def _where(cond: Tensor, new: Tensor | BlockJacobian, old: Tensor | BlockJacobian) -> Tensor | BlockJacobian:
+    """Per problem ``new`` where ``cond (B,)`` else ``old`` (same row layout)."""
+    if bool(cond.all()):
+        return new
+    if isinstance(new, BlockJacobian):
+        return BlockJacobian(
+            torch.where(cond[:, None, None, None], new.blocks, old.blocks),
+            new.block_rows,
+            torch.where(cond[:, None, None], new.dense, old.dense),
+            new.dense_rows,
+        )
+    return torch.where(cond[:, None, None], new, old)
+
+
+def _normal(jac: Tensor | BlockJacobian, r: Tensor) -> tuple[Tensor, Tensor]:
+    if isinstance(jac, BlockJacobian):
+        return jac.normal(r)
+    jt = jac.transpose(1, 2)
+    return jt @ jac, (jt @ r[:, :, None])[:, :, 0]
 
 
 def _check_residual(r: object, b: int, dtype: torch.dtype, what: str) -> Tensor:
@@ -265,7 +339,9 @@ def solve(
             batched residual, ``2 P`` points or 2 per colour of ``jac_sparsity`` in one ``vmap`` ed call: no
             autodiff overhead, several times faster than ``"forward"`` for dispatch-bound residuals such as a
             hand model at small batch, relative error ~``fd_step^2``), or a callable ``x (B, P) -> J (B, R, P)`` with
-            ``J[b, i, p] = d r[b, i] / d x[b, p]`` of the unweighted residuals.
+            ``J[b, i, p] = d r[b, i] / d x[b, p]`` of the unweighted residuals (or a :class:`BlockJacobian`,
+            then without ``weights`` and ``fixed``). A callable whose attribute ``returns_residual`` is True
+            returns ``(J, r)`` (the residuals at the same point), which ``lookahead`` uses.
         iterations: maximum LM iterations ``N >= 0`` (the thesis uses 10 per frame).
         damping: initial ``lambda > 0`` (relative to ``diag(J^T J)`` in Marquardt mode).
         mode: ``"marquardt"`` (``D = diag(J^T J)``, scale-invariant) or ``"levenberg"`` (``D = I``).
@@ -286,7 +362,8 @@ def solve(
         fd_step: relative step of ``"central"``: ``h = fd_step * max(1, |x_p|)`` (default ``eps^(1/3)`` of
             the dtype: 4.9e-3 in float32, 6.1e-6 in float64).
         lookahead: evaluate the Jacobian at every trial point in the same batched call as its residuals
-            (``torch.func`` and ``"central"`` Jacobians): one call per iteration instead of two after an
+            (``torch.func``, ``"central"`` and ``returns_residual`` Jacobians): one call per iteration instead of
+            two after an
             accepted step, a wasted Jacobian after a rejected one. Same iterates up to rounding; faster when steps are
             mostly accepted and the residual is dispatch-bound (small batches, e.g. frame-by-frame tracking).
         jacobian_chunk_size: ``chunk_size`` for ``torch.func.vmap`` over the Jacobian's columns/rows (None:
@@ -371,6 +448,19 @@ def solve(
         if callable(mode_j):
             with torch.no_grad():
                 jj = mode_j(xx)
+            if isinstance(jj, tuple):  # a callable with returns_residual: (J, r)
+                jj, rr = jj
+                rr = _check_residual(rr, b, dt, "jacobian (its residual)")
+                rr = rr if sqrt_w is None else rr * sqrt_w
+            if with_residual and rr is None:
+                with torch.no_grad():
+                    rr = weighted(xx)
+            if isinstance(jj, BlockJacobian):
+                if tuple(jj.shape) != (b, n_r, p) or jj.blocks.dtype != dt:
+                    raise ValueError(f"lm.solve: jacobian must return ({b}, {n_r}, {p}) {dt}, got {jj.shape}")
+                if sqrt_w is not None or free_f is not None:
+                    raise ValueError("lm.solve: a BlockJacobian takes neither weights nor fixed parameters")
+                return (jj, rr) if with_residual else jj
             if not isinstance(jj, Tensor) or tuple(jj.shape) != (b, n_r, p) or jj.dtype != dt:
                 got = tuple(jj.shape) if isinstance(jj, Tensor) else type(jj).__name__
                 raise ValueError(f"lm.solve: jacobian must return ({b}, {n_r}, {p}) {dt}, got {got}")
@@ -389,7 +479,7 @@ def solve(
         jj = jj if free_f is None else jj * free_f[:, None, :]
         return (jj, rr) if with_residual else jj
 
-    use_lookahead = bool(lookahead) and not callable(mode_j)
+    use_lookahead = bool(lookahead) and (not callable(mode_j) or bool(getattr(mode_j, "returns_residual", False)))
 
     # Constants of the loop, made once (the loop is dispatch-bound for small problems: few, allocation-free ops).
     free_f = None if bool(free.all()) else free.to(dt)
@@ -420,9 +510,7 @@ def solve(
                 if not use_lookahead or jac is None:
                     jac = jac_fn(x)
                     n_jac += 1
-                jt = jac.transpose(1, 2)
-                a = jt @ jac  # (B, P, P)
-                g = (jt @ r[:, :, None])[:, :, 0]  # (B, P)
+                a, g = _normal(jac, r)  # (B, P, P), (B, P)
                 if mode == "marquardt":
                     diag_max = torch.maximum(diag_max, torch.diagonal(a, dim1=1, dim2=2))
                     # the floor keeps a free parameter without influence (zero column) from making A + lambda D
@@ -494,7 +582,7 @@ def solve(
             x = torch.where(accept[:, None], x_new, x)
             r = torch.where(accept[:, None], r_new, r)
             if use_lookahead:
-                jac = torch.where(accept[:, None, None], jac_new, jac)
+                jac = _where(accept, jac_new, jac)
             cost = torch.where(accept, cost_new, cost)
             open_ = status == 0
             status.masked_fill_(open_ & small_f, 2)

@@ -29,6 +29,7 @@ from torch import Tensor
 
 __all__ = [
     "axis_angle_to_matrix",
+    "axis_angle_left_jacobian",
     "matrix_to_axis_angle",
     "axis_angle_to_quaternion",
     "quaternion_to_axis_angle",
@@ -108,6 +109,42 @@ def axis_angle_to_matrix(axis_angle: Tensor) -> Tensor:
     )  # c = 1 - b t^2  # (..., 9): c I + a [w]_x, row-major
     bw = b * w
     return torch.addcmul(lin.reshape(*w.shape[:-1], 3, 3), bw[..., :, None], w[..., None, :])
+
+
+def axis_angle_left_jacobian(axis_angle: Tensor) -> Tensor:
+    """The left Jacobian of SO(3) at ``w``: ``J_l = I + (1 - cos t)/t^2 [w]_x + (t - sin t)/t^3 [w]_x^2``.
+
+    It turns a change of the axis-angle into the rotation's change as a left (world-side) angular velocity:
+    ``d R(w) / d w_i = [J_l(w) e_i]_x R(w)``, i.e. ``R(w + dw) ~ Exp(J_l(w) dw) R(w)`` (Barfoot, "State
+    Estimation for Robotics", eq. 7.86). The analytic Jacobians of the hand model use it
+    (:meth:`hands.papers.rgb2hands.energies.StackedPoser.jacobian`). The coefficients are evaluated in float64
+    (a Taylor series below ``t^2 = 1e-2``: no cancellation) and returned in the input's dtype.
+
+    Args:
+        axis_angle: ``(..., 3)`` axis-angle in radians.
+
+    Returns:
+        ``(..., 3, 3)``.
+
+    Example:
+        >>> bool(torch.allclose(axis_angle_left_jacobian(torch.zeros(3)), torch.eye(3)))
+        True
+    """
+    _check_last(axis_angle, (3,), "axis_angle")
+    w64 = axis_angle.to(torch.float64)
+    t2 = (w64 * w64).sum(-1, keepdim=True)[..., None]  # (..., 1, 1)
+    small = t2 < 1e-2
+    t2s = torch.where(small, torch.ones_like(t2), t2)
+    t = torch.sqrt(t2s)
+    a_big = (1.0 - torch.cos(t)) / t2s
+    b_big = (t - torch.sin(t)) / (t2s * t)
+    a_small = 0.5 - t2 / 24.0 + t2 * t2 / 720.0 - t2**3 / 40320.0
+    b_small = 1.0 / 6.0 - t2 / 120.0 + t2 * t2 / 5040.0 - t2**3 / 362880.0
+    a = torch.where(small, a_small, a_big)
+    b = torch.where(small, b_small, b_big)
+    k = skew(w64)
+    eye = torch.eye(3, dtype=torch.float64, device=axis_angle.device)
+    return (eye + a * k + b * (k @ k)).to(axis_angle.dtype)
 
 
 _CONST_CACHE: dict[tuple[torch.dtype, torch.device], tuple[Tensor, ...]] = {}

@@ -199,13 +199,10 @@ def _charts(uv_faces: np.ndarray, n_uv: int) -> np.ndarray:
 
 def _vertex_normals(verts: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """``(V, 3)`` unit area-weighted vertex normals, signed to point outwards."""
-    fn = np.cross(verts[faces[:, 1]] - verts[faces[:, 0]], verts[faces[:, 2]] - verts[faces[:, 0]])
-    n = np.zeros_like(verts)
-    for k in range(3):
-        np.add.at(n, faces[:, k], fn)
-    if float(np.sum(n * (verts - verts.mean(0)))) < 0:
-        n = -n
-    return n / np.linalg.norm(n, axis=1, keepdims=True).clip(1e-12)
+    from hands.render.attributes import vertex_normals
+
+    n = vertex_normals(verts, faces)
+    return -n if float(np.sum(n * (verts - verts.mean(0)))) < 0 else n
 
 
 def _readonly(a: np.ndarray) -> np.ndarray:

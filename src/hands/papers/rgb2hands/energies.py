@@ -79,6 +79,7 @@ __all__ = [
     "REFERENCE_PX",
     "Observations",
     "Posed",
+    "PosedJacobian",
     "StackedPoser",
     "TermWeights",
     "fit_vertex_subset",
@@ -256,6 +257,276 @@ class StackedPoser:
         palm = (rkp_t[:, :, 9] - rkp_t[:, :, 0]).norm(dim=-1)
         return Posed(v_all[:, :, : self.n_fit], kp, torch.stack(centres, 1), palm)
 
+    # ------------------------------------------------------------------ analytic Jacobian
+    def _jacobian_buffers(self) -> dict[str, Tensor]:
+        """Constants of :meth:`jacobian`, made once: descendant matrix, blended weights, rest-shape directions of
+        the rigid points (the 16 joints, then the collision sphere centres) and of the rest keypoints."""
+        if getattr(self, "_jbuf", None) is not None:
+            return self._jbuf
+        nj = len(self.parents)
+        desc = torch.zeros(nj, nj, dtype=self.w.dtype)  # desc[m, j] = 1: j is m or a descendant of m
+        for j in range(nj):
+            k = j
+            while k >= 0:
+                desc[k, j] = 1.0
+                k = self.parents[k]
+        kp_rest_dirs = torch.cat([self.jdirs, self.rest_tipd], 1)[:, self.kp_index]  # (2, 21, 3, 10)
+        sph_dirs = torch.einsum("hsi,hick->hsck", self.sph_w, kp_rest_dirs)  # (2, S, 3, 10)
+        rigid_j = torch.cat([torch.arange(nj).expand(2, nj), self.sph_j], 1)  # (2, 16 + S)
+        levels = []
+        depth = [0] * nj
+        for j in range(1, nj):
+            depth[j] = depth[self.parents[j]] + 1
+        for d in range(1, max(depth) + 1):
+            ch = [j for j in range(nj) if depth[j] == d]
+            levels.append((torch.tensor(ch), torch.tensor([self.parents[j] for j in ch])))
+        self._jbuf = {
+            "desc": desc,
+            "wdesc": torch.einsum("mj,hvj->hvm", desc, self.w),  # (2, n, 16): weight of m's subtree
+            "rigid_j": rigid_j,
+            "rigid_anc": desc[:, rigid_j].permute(1, 2, 0).contiguous(),  # (2, 16 + S, 16): m is an ancestor
+            "rigid_dirs": torch.cat([self.jdirs, sph_dirs], 1),  # (2, 16 + S, 3, 10)
+            "kp_rest_dirs": kp_rest_dirs,
+            "pdirs": self.pdirs.reshape(2 * (nj - 1), 9, -1),  # (2 x 15, 9, 3n)
+            "rest_dirs": torch.cat([self._sdirs2, self.pdirs], 1).contiguous(),  # (2, 10 + 135, 3n)
+            "levels": levels,
+        }
+        return self._jbuf
+
+    def jacobian(self, x: Tensor, centres: bool = True, backend: str = "auto") -> tuple[Posed, PosedJacobian]:
+        """The posed points and their analytic derivatives with respect to each hand's own 61 parameters.
+
+        Derivation (per hand; ``Q_k`` world rotation, ``c_k`` world position of joint ``k`` before the
+        translation, ``J_k(beta)`` rest joint, ``p~ = T + S beta + P f(R)`` a rest vertex with pose correctives,
+        ``x = sum_k w_k (Q_k (p~ - J_k) + c_k) + t``):
+
+        * translation: the identity;
+        * a rotation ``w_m`` (joint ``m``; ``m = 0`` the global rotation): changing it rotates every transform of
+          ``m``'s subtree ``D(m)`` about ``c_m`` with the world angular velocity ``Omega_m = Q_parent(m)
+          J_l(w_m)`` (:func:`~hands.models.rotations.axis_angle_left_jacobian`), so
+          ``dx/dw_m = Omega_m x (sum_{j in D(m)} w_j (Q_j (p~ - J_j) + c_j) - W_m c_m)`` with
+          ``W_m = sum_{j in D(m)} w_j``, plus the pose correctives ``M P_m d vec(R_m - I)/dw_m`` with the blended
+          rotation ``M = sum_k w_k Q_k`` (vertices only);
+        * shape: ``dx/dbeta = M S + sum_k w_k E_k`` with ``E_k = dc_k/dbeta - Q_k dJ_k/dbeta`` and
+          ``dc_k = dc_parent + Q_parent (dJ_k - dJ_parent)`` along the chain.
+
+        Joints and sphere centres are "rigid points" (one joint, no correctives). Agrees with ``torch.func``
+        forward mode of :meth:`__call__` to rounding (tests/papers/rgb2hands/test_jacobian.py).
+
+        Args:
+            x: ``(B, 122)``.
+            centres: also the collision sphere centres (``False``: ``centres`` of both results are empty,
+                ``(B, 2, 0, 3)`` and ``(B, 2, 0, 3, 61)``).
+            backend: ``"numba"`` (the compiled loops of :mod:`hands.papers.rgb2hands._kernels`, several times
+                faster), ``"torch"``, or ``"auto"``: numba when it imports.
+
+        Returns:
+            :class:`Posed` (as :meth:`__call__`) and :class:`PosedJacobian`.
+        """
+        from hands.models.rotations import axis_angle_left_jacobian, axis_angle_to_matrix, skew
+
+        if backend not in ("auto", "numba", "torch"):
+            raise ValueError(f"StackedPoser.jacobian: backend must be 'auto', 'numba' or 'torch', got {backend!r}")
+        use_numba = backend == "numba" or (backend == "auto" and _kernels_available())
+        jb = self._jacobian_buffers()
+        b = x.shape[0]
+        dt = x.dtype
+        nj = len(self.parents)
+        m1 = nj - 1
+        betas, pose, go, tr = split_params(x)
+        aa = torch.cat([go, pose], -1).reshape(b, 2, nj, 3)
+        rest_j = self.rest + (betas.unsqueeze(2) @ self._jdirs2).reshape(b, 2, nj, 3)  # (B, 2, 16, 3)
+        if use_numba:
+            from hands.papers.rgb2hands import _kernels as kern
+
+            rot = torch.empty(b, 2, nj, 3, 3, dtype=dt)
+            q, omega = torch.empty_like(rot), torch.empty_like(rot)
+            c, offs = torch.empty(b, 2, nj, 3, dtype=dt), torch.empty(b, 2, nj, 3, dtype=dt)
+            dc, e = torch.empty(b, 2, nj, 3, N_BETAS, dtype=dt), torch.empty(b, 2, nj, 3, N_BETAS, dtype=dt)
+            dr = torch.empty(b, 2, m1, 3, 9, dtype=dt)
+            if "parents_np" not in jb:
+                jb["parents_np"] = np.asarray(self.parents, dtype=np.int64)
+                jb["jdirs_np"] = self.jdirs.contiguous().numpy()
+            kern.kinematics(
+                aa.contiguous().numpy(), rest_j.numpy(), jb["jdirs_np"], jb["parents_np"],
+                *(t.numpy() for t in (rot, q, c, dc, omega, offs, e, dr)),
+            )  # fmt: skip
+        else:
+            rot = axis_angle_to_matrix(aa)  # (B, 2, 16, 3, 3) local rotations
+            jl = axis_angle_left_jacobian(aa)
+            jd = self.jdirs.expand(b, -1, -1, -1, -1)  # (B, 2, 16, 3, 10)
+            q = torch.empty(b, 2, nj, 3, 3, dtype=dt)
+            c = torch.empty(b, 2, nj, 3, dtype=dt)
+            dc = torch.empty(b, 2, nj, 3, N_BETAS, dtype=dt)
+            q[:, :, 0] = rot[:, :, 0]
+            c[:, :, 0] = rest_j[:, :, 0]
+            dc[:, :, 0] = jd[:, :, 0]
+            for ch, par in jb["levels"]:
+                qp = q[:, :, par]
+                q[:, :, ch] = qp @ rot[:, :, ch]
+                c[:, :, ch] = c[:, :, par] + (qp @ (rest_j[:, :, ch] - rest_j[:, :, par])[..., None])[..., 0]
+                dc[:, :, ch] = dc[:, :, par] + qp @ (jd[:, :, ch] - jd[:, :, par])
+            qpar = q[:, :, [0, *self.parents[1:]]]  # a copy (advanced indexing)
+            qpar[:, :, 0] = torch.eye(3, dtype=dt)
+            omega = qpar @ jl  # (B, 2, 16, 3, 3): column i = world angular velocity of d/dw_m,i
+            offs = c - (q @ rest_j[..., None])[..., 0]  # (B, 2, 16, 3): translation of A_k
+            e = dc - q @ jd  # (B, 2, 16, 3, 10)
+            # pose correctives: d vec(R_m - I) / d w_m,i = vec([J_l e_i]_x R_m), m = 1..15, through P_m
+            dr = (skew(jl[:, :, 1:].transpose(-1, -2)) @ rot[:, :, 1:, None]).reshape(b, 2, m1, 3, 9)
+
+        # ---- vertices (fit vertices + tips), with pose correctives
+        feats = (rot[:, :, 1:] - torch.eye(3, dtype=dt)).reshape(b, 2, -1)  # (B, 2, 135)
+        n = self.v0.shape[1]
+        coef = torch.cat([betas, feats], -1).transpose(0, 1)  # (2, B, 145)
+        vt = (self.v0.reshape(2, 1, -1) + coef @ jb["rest_dirs"]).reshape(2, b, n, 3).transpose(0, 1)
+        dr = dr.permute(1, 2, 0, 3, 4).reshape(2 * m1, b * 3, 9)
+        dp = (dr @ jb["pdirs"]).reshape(2, m1, b, 3, n, 3)  # d p~ / d w_m,i
+        n_rigid = jb["rigid_j"].shape[1] if centres else nj
+        rj = jb["rigid_j"][:, :n_rigid]
+        hi = torch.arange(2)[:, None]
+        r_rest = rest_j
+        if centres:
+            c_rest = self.sph_w[None] @ self.rest_keypoints_from(rest_j, betas)  # (B, 2, S, 3)
+            r_rest = torch.cat([rest_j, c_rest], 2)  # (B, 2, 16 + S, 3)
+        if use_numba:
+            xv, jv, xr, jr = self._jacobian_numba(q, offs, c, omega, e, vt, dp, dc, r_rest.contiguous(), rj, n_rigid)
+        else:
+            xv, jv, xr, jr = self._jacobian_torch(
+                q, offs, c, omega, e, vt, dp, dc, r_rest, rj, hi, n_rigid, betas.shape[0]
+            )
+        return self._finish(xv, jv, xr, jr, tr, rest_j, betas)
+
+    def _jacobian_numba(self, q, offs, c, omega, e, vt, dp, dc, r_rest, rj, n_rigid):
+        from hands.papers.rgb2hands import _kernels as kern
+
+        jb = self._jacobian_buffers()
+        b, _, n, _ = vt.shape
+        dt = vt.dtype
+        if "skin" not in jb:
+            sj, sw = kern.sparse_skin(self.w.numpy())
+            jb["skin"] = (sj, sw)
+            jb["desc_np"] = jb["desc"].numpy().astype(sw.dtype)
+            jb["rigid_dirs_np"] = jb["rigid_dirs"].contiguous().numpy()
+            jb["jdirs_np"] = self.jdirs.contiguous().numpy()
+            jb["rigid_j_np"] = jb["rigid_j"].contiguous().numpy()
+            jb["sdirs_np"] = self.sdirs.contiguous().numpy()
+        sj, sw = jb["skin"]
+        npy = [t.contiguous().numpy() for t in (q, offs, c, omega, e, vt, dp, dc)]
+        xv = torch.empty(b, 2, n, 3, dtype=dt)
+        jv = torch.zeros(b, 2, n, 3, N_HAND, dtype=dt)
+        kern.vertex_jacobian(*npy[:7], jb["sdirs_np"], sj, sw, jb["desc_np"], xv.numpy(), jv.numpy())
+        xr = torch.empty(b, 2, n_rigid, 3, dtype=dt)
+        jr = torch.zeros(b, 2, n_rigid, 3, N_HAND, dtype=dt)
+        rdirs = jb["rigid_dirs_np"][:, :n_rigid]
+        joint = np.ascontiguousarray(jb["rigid_j_np"][:, :n_rigid])
+        kern.rigid_jacobian(
+            npy[0],
+            npy[1],
+            npy[2],
+            npy[3],
+            npy[7],
+            r_rest.numpy(),
+            np.ascontiguousarray(rdirs),
+            jb["jdirs_np"],
+            joint,
+            jb["desc_np"],
+            xr.numpy(),
+            jr.numpy(),
+        )
+        return xv, jv, xr, jr
+
+    def _jacobian_torch(self, q, offs, c, omega, e, vt, dp, dc, r_rest, rj, hi, n_rigid, b):
+        jb = self._jacobian_buffers()
+        nj = len(self.parents)
+        m1 = nj - 1
+        n = vt.shape[2]
+        dt = vt.dtype
+        y = torch.einsum("bhjcd,bhvd->bhvjc", q, vt) + offs[:, :, None]  # (B, 2, n, 16, 3): A_j p~
+        wy = self.w[None, ..., None] * y
+        xv = wy.sum(3)  # (B, 2, n, 3) before translation
+        z = torch.einsum("mj,bhvjc->bhvmc", jb["desc"], wy) - jb["wdesc"][None, ..., None] * c[:, :, None]
+        blend = (self.w[None] @ q.reshape(b, 2, nj, 9)).reshape(b, 2, n, 3, 3)  # M per vertex
+        dp = dp.permute(2, 0, 4, 1, 3, 5)  # (B, 2, n, 15, 3i, 3d)
+        d_cor = blend.reshape(-1, 3, 3) @ dp.reshape(-1, 3 * m1, 3).transpose(1, 2)  # (B 2 n, 3c, 45)
+        d_beta_v = blend @ self.sdirs + (self.w[None] @ e.reshape(b, 2, nj, -1)).reshape(b, 2, n, 3, N_BETAS)
+        jv = torch.empty(b, 2, n, 3, N_HAND, dtype=dt)
+        rot_v = _cross_columns(omega, z)  # (B, 2, n, 3c, 16, 3i)
+        jv[..., :10] = d_beta_v
+        jv[..., 10:55] = rot_v[..., 1:, :].reshape(b, 2, n, 3, 3 * m1) + d_cor.reshape(b, 2, n, 3, 3 * m1)
+        jv[..., 55:58] = rot_v[..., 0, :]
+        jv[..., 58:61] = torch.eye(3, dtype=dt)
+
+        # ---- rigid points: 16 joints, then the sphere centres
+        qr = q[:, hi, rj]  # (B, 2, N, 3, 3)
+        xr = (qr @ r_rest[..., None])[..., 0] + offs[:, hi, rj]
+        zr = (xr[:, :, :, None] - c[:, :, None]) * jb["rigid_anc"][None, :, :n_rigid, :, None]  # (B, 2, N, 16, 3)
+        rot_r = _cross_columns(omega, zr)
+        nr = xr.shape[2]
+        jr = torch.empty(b, 2, nr, 3, N_HAND, dtype=dt)
+        jr[..., :10] = qr @ (jb["rigid_dirs"][:, :n_rigid] - self.jdirs[hi, rj]) + dc[:, hi, rj]
+        jr[..., 10:55] = rot_r[..., 1:, :].reshape(b, 2, nr, 3, 3 * m1)
+        jr[..., 55:58] = rot_r[..., 0, :]
+        jr[..., 58:61] = torch.eye(3, dtype=dt)
+        return xv, jv, xr, jr
+
+    def _finish(self, xv, jv, xr, jr, tr, rest_j, betas) -> tuple[Posed, PosedJacobian]:
+        jb = self._jacobian_buffers()
+        nj = len(self.parents)
+        xv = xv + tr[:, :, None]
+        xr = xr + tr[:, :, None]
+        kp = torch.cat([xr[:, :, :nj], xv[:, :, self.n_fit :]], 2)[:, :, self.kp_index]
+        dkp = torch.cat([jr[:, :, :nj], jv[:, :, self.n_fit :]], 2)[:, :, self.kp_index]
+        rkp = self.rest_keypoints_from(rest_j, betas)
+        diff = rkp[:, :, 9] - rkp[:, :, 0]
+        palm = diff.norm(dim=-1)
+        ddiff = jb["kp_rest_dirs"][:, 9] - jb["kp_rest_dirs"][:, 0]  # (2, 3, 10)
+        dpalm = ((diff / palm[..., None])[..., None, :] @ ddiff)[..., 0, :]  # (B, 2, 10)
+        posed = Posed(xv[:, :, : self.n_fit], kp, xr[:, :, nj:], palm)
+        jac = PosedJacobian(jv[:, :, : self.n_fit], dkp, jr[:, :, nj:], dpalm)
+        return posed, jac
+
+    def rest_keypoints_from(self, rest_joints: Tensor, betas: Tensor) -> Tensor:
+        """Rest keypoints ``(B, 2, 21, 3)`` from already shaped rest joints ``(B, 2, 16, 3)`` and ``betas``."""
+        tips = self.rest_tip0 + torch.einsum("bhk,hvck->bhvc", betas, self.rest_tipd)
+        return torch.cat([rest_joints, tips], 2)[:, :, self.kp_index]
+
+
+def _kernels_available() -> bool:
+    from hands.papers.rgb2hands import _kernels
+
+    return _kernels.AVAILABLE
+
+
+def _cross_columns(omega: Tensor, z: Tensor) -> Tensor:
+    """``out[..., v, c, m, i] = (omega[..., m, :, i] x z[..., v, m, :])_c``: ``omega (B, 2, M, 3, 3)`` (columns =
+    vectors), ``z (B, 2, N, M, 3)`` -> ``(B, 2, N, 3, M, 3)`` (the layout of the Jacobian's rotation columns),
+    written as component products (a batched 3 x 3 matmul per point is far slower)."""
+    w = omega[:, :, None]  # (B, 2, 1, M, 3c, 3i)
+    zc = z[..., None]  # (B, 2, N, M, 3c, 1)
+    out = [
+        w[..., (c + 1) % 3, :] * zc[..., (c + 2) % 3, :] - w[..., (c + 2) % 3, :] * zc[..., (c + 1) % 3, :]
+        for c in range(3)
+    ]
+    return torch.stack(out, 3)
+
+
+@dataclass
+class PosedJacobian:
+    """Derivatives of :class:`Posed` with respect to each point's own hand's 61 parameters (the other hand's are
+    0), last axis in :func:`split_params` order ``betas | articulation | global rotation | translation``.
+
+    Attributes:
+        vertices: ``(B, 2, Vf, 3, 61)`` metres per unit.
+        keypoints: ``(B, 2, 21, 3, 61)``.
+        centres: ``(B, 2, S, 3, 61)``.
+        palm: ``(B, 2, 10)`` (shape only).
+    """
+
+    vertices: Tensor
+    keypoints: Tensor
+    centres: Tensor
+    palm: Tensor
+
 
 def _rotate(t: Tensor, p: Tensor) -> Tensor:
     """``t (..., 3, >=3)`` affine (rotation columns 0-2, optional translation column 3), ``p (..., 3)`` ->
@@ -270,6 +541,17 @@ def project_k(points: Tensor, K: Tensor) -> Tensor:
     u = K[0, 0] * points[..., 0] / z + K[0, 1] * points[..., 1] / z + K[0, 2]
     v = K[1, 1] * points[..., 1] / z + K[1, 2]
     return torch.stack([u, v], -1)
+
+
+def project_jacobian(points: Tensor, K: Tensor) -> Tensor:
+    """``d project_k / d points``: ``(..., 3)`` metres -> ``(..., 2, 3)`` pixels per metre."""
+    x, y, z = points.unbind(-1)
+    iz = 1.0 / z
+    fx, s, fy = K[0, 0], K[0, 1], K[1, 1]
+    zero = torch.zeros_like(z)
+    du = torch.stack([fx * iz, s * iz, -(fx * x + s * y) * iz * iz], -1)
+    dv = torch.stack([zero, fy * iz, -fy * y * iz * iz], -1)
+    return torch.stack([du, dv], -2)
 
 
 # ------------------------------------------------------------------------------------------ observations
@@ -490,13 +772,16 @@ def prepare_observations(
 
 
 # ------------------------------------------------------------------------------------------ terms
-def sample_bilinear(img: Tensor, uv: Tensor) -> Tensor:
+def sample_bilinear(img: Tensor, uv: Tensor, with_grad: bool = False) -> Tensor | tuple[Tensor, Tensor]:
     """Bilinear lookup: ``img (B, C, H, W)``, ``uv (B, C, N, 2)`` pixels -> ``(B, C, N)``; clamped to the image.
 
     The cell's corner is clamped as an integer to ``[0, W - 2] x [0, H - 2]`` (a float margin such as
     ``W - 1.000001`` rounds back to ``W - 1`` in float32 and then reads past the last row); a point on the last
     row or column gets fraction 1 in its cell, the same value. A non-finite point reads NaN (so the energy says
-    so) instead of indexing with ``floor(NaN)``."""
+    so) instead of indexing with ``floor(NaN)``.
+
+    With ``with_grad`` also the derivative ``(B, C, N, 2)`` (d/du, d/dv, per pixel) of the interpolant, as
+    autograd gives it: 0 along an axis where the point was clamped to the image."""
     b, c, h, w = img.shape
     bad = ~(torch.isfinite(uv[..., 0]) & torch.isfinite(uv[..., 1]))  # NaN / inf points: NaN out, never an index
     u = torch.where(bad, torch.zeros_like(uv[..., 0]), uv[..., 0]).clamp(0.0, w - 1.0)
@@ -510,8 +795,18 @@ def sample_bilinear(img: Tensor, uv: Tensor) -> Tensor:
     def g(off):
         return torch.gather(flat, 2, i0 + off).reshape(u.shape)
 
-    out = (1 - fv) * ((1 - fu) * g(0) + fu * g(1)) + fv * ((1 - fu) * g(w) + fu * g(w + 1))
-    return torch.where(bad, torch.full_like(out, float("nan")), out)
+    g00, g01, g10, g11 = g(0), g(1), g(w), g(w + 1)
+    top = (1 - fu) * g00 + fu * g01
+    bot = (1 - fu) * g10 + fu * g11
+    out = (1 - fv) * top + fv * bot
+    out = torch.where(bad, torch.full_like(out, float("nan")), out)
+    if not with_grad:
+        return out
+    inside_u = (uv[..., 0] >= 0.0) & (uv[..., 0] <= w - 1.0)
+    inside_v = (uv[..., 1] >= 0.0) & (uv[..., 1] <= h - 1.0)
+    du = ((1 - fv) * (g01 - g00) + fv * (g11 - g10)) * inside_u
+    dv = (bot - top) * inside_v
+    return out, torch.stack([du, dv], -1)
 
 
 def phi_dense(uv: Tensor, obs: Observations, vidx: Tensor, tw: TermWeights, active: Tensor | None = None) -> Tensor:
@@ -604,17 +899,19 @@ def overlap_candidates(model) -> Tensor:
 
 
 def select_overlap_pairs(centres: Tensor, sigmas: Tensor, candidates: Tensor, k: int) -> tuple[Tensor, Tensor]:
-    """The ``k`` candidate pairs with the largest overlap now: ``centres (B, 2, S, 3)``, ``sigmas (B, 2, S)`` ->
-    ``pairs (B, k, 2)`` long into the stacked 2S spheres and ``mask (B, k)`` (False = padding)."""
+    """The ``k`` candidate pairs with the largest overlap now: ``centres (B, 2, S, 3)``, ``sigmas (B, 2, S)``,
+    ``candidates`` the ``(2S, 2S)`` bool matrix of :func:`overlap_candidates` or its ``(Nc, 2)`` long
+    ``nonzero()`` (made once by the caller) -> ``pairs (B, k, 2)`` long into the stacked 2S spheres and
+    ``mask (B, k)`` (False = padding). Only the candidate pairs are evaluated."""
     b = centres.shape[0]
     c = centres.reshape(b, -1, 3)
     s = sigmas.reshape(b, -1)
-    o = pair_overlap(c[:, :, None], s[:, :, None], c[:, None], s[:, None])  # (B, 2S, 2S)
-    o = torch.where(candidates, o, torch.full_like(o, -1.0)).reshape(b, -1)
-    k = min(k, int(candidates.sum()))
-    val, flat = o.topk(k, dim=1)
-    n = c.shape[1]
-    return torch.stack([flat // n, flat % n], -1), val > 1e-8
+    cand = torch.nonzero(candidates) if candidates.dtype == torch.bool else candidates
+    i, j = cand[:, 0], cand[:, 1]
+    o = pair_overlap(c[:, i], s[:, i], c[:, j], s[:, j])  # (B, Nc)
+    k = min(k, int(cand.shape[0]))
+    val, top = o.topk(k, dim=1)
+    return cand[top], val > 1e-8
 
 
 def omega_overlap(centres: Tensor, sigmas: Tensor, pairs: Tensor, mask: Tensor, tw: TermWeights) -> Tensor:
@@ -629,14 +926,18 @@ def omega_overlap(centres: Tensor, sigmas: Tensor, pairs: Tensor, mask: Tensor, 
     return tw.lambda_n**0.5 * o * mask.to(o.dtype)
 
 
-def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Area-weighted unit vertex normals: ``(V, 3)`` vertices, ``(F, 3)`` faces -> ``(V, 3)``."""
-    tri = vertices[faces]
-    fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    n = np.zeros_like(vertices)
-    for k in range(3):
-        np.add.at(n, faces[:, k], fn)
-    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+def _bilinear_np(img: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """:func:`sample_bilinear` for one ``(H, W)`` numpy image at pixel coordinates ``u, v (N,)`` (same clamping)."""
+    h, w = img.shape
+    bad = ~(np.isfinite(u) & np.isfinite(v))  # NaN out, never an index
+    u = np.clip(np.where(bad, 0.0, u), 0.0, w - 1.0)
+    v = np.clip(np.where(bad, 0.0, v), 0.0, h - 1.0)
+    u0 = np.minimum(np.floor(u), w - 2).astype(np.int64)
+    v0 = np.minimum(np.floor(v), h - 2).astype(np.int64)
+    fu, fv = u - u0, v - v0
+    top = (1 - fu) * img[v0, u0] + fu * img[v0, u0 + 1]
+    bot = (1 - fu) * img[v0 + 1, u0] + fu * img[v0 + 1, u0 + 1]
+    return np.where(bad, np.nan, (1 - fv) * top + fv * bot)
 
 
 def select_boundary(
@@ -666,21 +967,23 @@ def select_boundary(
     """
     from scipy.ndimage import binary_dilation
 
+    from hands.render.attributes import vertex_normals
     from hands.render.raycast import render_buffers
     from hands.render.two_hands import vertex_visibility
 
+    faces = tuple(np.asarray(f) for f in faces)
     buf = render_buffers([(vertices[h], np.asarray(faces[h])) for h in range(2)], K, width, height)
     lab = buf.mesh_id
     fg = lab >= 0
     edge_bg = binary_dilation(~fg, structure=np.ones((3, 3), bool)) & fg  # hand pixels touching background
     visible = vertex_visibility(vertices[:, vidx], lab, buf.depth, np.asarray(K, dtype=np.float64))
-    sdf_union = torch.as_tensor(_signed_distance(fg, np.zeros_like(fg)))[None, None]  # model-to-background
+    sdf_union = _signed_distance(fg, np.zeros_like(fg))  # model-to-background
     index = np.zeros((2, n_max), np.int64)
     weight = np.zeros((2, n_max))
     for h in range(2):
         band = binary_dilation(edge_bg & (lab == h), structure=np.ones((3, 3), bool))
         v = vertices[h][vidx]
-        nrm = vertex_normals(vertices[h], np.asarray(faces[h]))[vidx]
+        nrm = vertex_normals(vertices[h], faces[h])[vidx]
         ray = v / np.linalg.norm(v, axis=1, keepdims=True)
         cos = np.abs((nrm * ray).sum(1))
         z = v[:, 2]
@@ -689,7 +992,7 @@ def select_boundary(
         c = np.clip(np.rint(u).astype(int), 0, width - 1)
         r = np.clip(np.rint(w_).astype(int), 0, height - 1)
         # on the model's own outline: |signed distance to the rendered model-to-background edge| < 0.5 px
-        on = sample_bilinear(sdf_union, torch.as_tensor(np.stack([u, w_], 1))[None, None])[0, 0].abs().numpy()
+        on = np.abs(_bilinear_np(sdf_union, u, w_))
         # not hidden behind another surface at that pixel (or the pixel is background)
         unhidden = (~fg[r, c]) | (buf.depth[r, c] >= z - 0.004)
         ok = band[r, c] & unhidden & (on < 0.5) & (cos < np.cos(np.deg2rad(90.0 - max_angle_deg)))

@@ -49,6 +49,7 @@ from torch import Tensor
 
 from hands.papers.rgb2hands.energies import (
     N_HAND,
+    SPHERE_TO_SIGMA,
     Observations,
     StackedPoser,
     TermWeights,
@@ -57,13 +58,17 @@ from hands.papers.rgb2hands.energies import (
     omega_overlap,
     omega_scale,
     overlap_candidates,
+    pair_overlap,
     phi_dense,
     phi_inter,
     phi_intra,
     phi_key,
     phi_sil,
+    pixel_scale,
     prepare_observations,
+    project_jacobian,
     project_k,
+    sample_bilinear,
     select_boundary,
     select_overlap_pairs,
     split_params,
@@ -114,6 +119,13 @@ class FitterConfig:
             exact at float32 precision, faster for small batches), or ``"auto-sparse"`` (default): central64 for
             batches of <= 2 problems, forward otherwise.
         dtype: ``"float32"`` or ``"float64"``.
+        lookahead: :func:`hands.fitting.solve`'s ``lookahead`` (the Jacobian, and with ``"analytic"`` the
+            residuals from the same pass, at every trial point: one model pass per iteration).
+        radius_refresh: the collision radii of Omega_overlap (a function of the shape only,
+            :meth:`BoneSpheres.radii`) are recomputed for a sequence when a hand's ``|beta|`` moved by more
+            than this since they were last computed (0: every frame). The radius is Lipschitz in ``beta`` with a
+            constant below 0.01 m per unit (``Tracker.radius_lipschitz``, tested), so at 0.01 the radii are
+            within 0.1 mm of the current shape's; computing them costs more than a whole LM iteration.
     """
 
     weights: TermWeights = field(default_factory=TermWeights)
@@ -137,14 +149,18 @@ class FitterConfig:
     psi_subpixel: bool = True
     init_iterations: int = 5
     lm_mode: str = "levenberg"
-    jacobian: str = "auto-sparse"
+    jacobian: str = "analytic"
     dtype: str = "float32"
+    radius_refresh: float = 0.01
+    lookahead: bool = True
 
     def __post_init__(self) -> None:
         if self.dtype not in ("float32", "float64"):
             raise ValueError(f"FitterConfig: dtype must be 'float32' or 'float64', got {self.dtype!r}")
         if self.iterations < 0 or self.init_iterations < 0 or self.boundary_updates < 1:
             raise ValueError("FitterConfig: iterations, init_iterations >= 0 and boundary_updates >= 1 required")
+        if not self.radius_refresh >= 0:
+            raise ValueError(f"FitterConfig: radius_refresh must be >= 0, got {self.radius_refresh!r}")
         if self.alpha is not None and not self.alpha > 0:
             raise ValueError(f"FitterConfig: alpha must be a positive palm length in metres, got {self.alpha!r}")
 
@@ -239,6 +255,7 @@ class Tracker:
         self.features = dense_features(model.right)
         self.faces = tuple(m.faces.numpy() for m in model.hands)
         self.candidates = overlap_candidates(model)
+        self.candidate_pairs = torch.nonzero(self.candidates)  # (Nc, 2)
         zero = torch.zeros(1, 2, 10, dtype=dt)
         rkp = self.poser.rest_keypoints(zero)[0]
         self.mean_palm = float((rkp[1, 9] - rkp[1, 0]).norm())
@@ -280,8 +297,7 @@ class Tracker:
 
         active = None if boundary is None else boundary[2]
 
-        def fn(x: Tensor) -> Tensor:
-            p = self.poser(x)
+        def heads(p, x: Tensor) -> Tensor:  # the terms on already posed points p = self.poser(x)
             b = x.shape[0]
             parts = []
             uv = project_k(p.vertices, K) if (cfg.use_dense or cfg.use_sil) else None
@@ -311,7 +327,187 @@ class Tracker:
                 parts.append(omega_scale(p.palm, obs.alpha, tw))
             return torch.cat(parts, 1)
 
+        def fn(x: Tensor) -> Tensor:
+            return heads(self.poser(x), x)
+
+        fn.from_posed = heads
         return fn
+
+    def analytic_jacobian(
+        self,
+        obs: Observations,
+        K: Tensor,
+        cfg: FitterConfig,
+        prev: Tensor | None = None,
+        boundary: tuple[Tensor, Tensor, Tensor] | None = None,
+        overlap: tuple[Tensor, Tensor, Tensor] | None = None,
+        symmetric: bool = True,
+        with_residual: bool = False,
+    ):
+        """``x (B, 122) ->`` the Jacobian of :meth:`residual_fn` (same arguments) in closed form, as a
+        :class:`~hands.fitting.lm.BlockJacobian` (one block per hand; inter-hand depth, shape symmetry and
+        overlap rows couple the hands): the hand model's derivatives from :meth:`StackedPoser.jacobian` chained
+        with each term's own (projection, bilinear silhouette lookup, depth differences, Gaussian overlap, palm
+        length; the prior and temporal rows are constant up to the pose prior's threshold mask). One pass of
+        the model per Jacobian, no tangents; agrees with ``torch.func`` forward mode to rounding
+        (tests/papers/test_rgb2hands_jacobian.py). With ``with_residual`` the callable returns ``(J, r)``, the
+        residuals from the same posed points (``returns_residual`` is set: :func:`hands.fitting.solve` then
+        needs no separate residual pass with ``lookahead``)."""
+        from hands.fitting.lm import BlockJacobian
+
+        tw, vidx = cfg.weights, self.vidx_t
+        fit_kp = list(FIT_KP)
+        prev_t = prev if cfg.use_temporal else None
+        active = None if boundary is None else boundary[2]
+        dt = self.dtype
+        n_p = N_HAND
+        scale = pixel_scale(obs.width)
+        eye = torch.eye(n_p, dtype=dt)
+        need_centres = cfg.use_overlap and overlap is not None
+        n_fit = int(vidx.numel())
+
+        # the residual layout of residual_fn: (rows per hand, or None for a coupling term) in order
+        layout: list[tuple[str, int]] = []
+        if cfg.use_dense:
+            layout.append(("dense", 2 * n_fit))
+        if cfg.use_sil and boundary is not None:
+            layout.append(("sil", boundary[0].shape[2]))
+        if cfg.use_key:
+            layout.append(("key", 2 * len(fit_kp)))
+        if cfg.use_intra:
+            layout.append(("intra", n_fit))
+        if cfg.use_inter:
+            layout.append(("inter", -1))
+        if cfg.use_prior:
+            layout += [("beta", 10), ("pose", 45)]
+            if symmetric:
+                layout.append(("sym", -10))
+        if prev_t is not None:
+            layout.append(("temporal", n_p))
+        if cfg.use_overlap and overlap is not None:
+            layout.append(("overlap", -overlap[0].shape[1]))
+        if cfg.use_scale:
+            layout.append(("scale", 1))
+        block_rows, dense_rows, off = [], [], 0
+        for _, n in layout:
+            if n >= 0:
+                block_rows.append(off + torch.arange(2 * n).reshape(2, n))
+                off += 2 * n
+            else:
+                dense_rows.append(off + torch.arange(-n))
+                off += -n
+        block_rows_t = torch.cat(block_rows, 1)
+        dense_rows_t = torch.cat(dense_rows) if dense_rows else torch.zeros(0, dtype=torch.long)
+        valid = None
+        if cfg.use_dense or cfg.use_intra:
+            valid = obs.psi_valid[:, :, vidx]
+            valid = (valid if active is None else valid & active).to(dt)
+
+        heads = self.residual_fn(obs, K, cfg, prev, boundary, overlap, symmetric).from_posed
+
+        rows_of = {}  # each per-hand term's first row in the blocks
+        n_rows = 0
+        for name, n in layout:
+            if n >= 0:
+                rows_of[name] = n_rows
+                n_rows += n
+        kern = _kernels_if_available()
+        k_np = K.numpy()
+        c_dense = tw.lambda_d**0.5 * scale
+
+        def jac(x: Tensor) -> tuple[BlockJacobian, Tensor] | BlockJacobian:
+            p, dp = self.poser.jacobian(x, centres=need_centres)
+            b = x.shape[0]
+            blocks = x.new_empty(b, 2, n_rows, n_p)
+            dense = []
+            droot = dp.keypoints[:, :, 0, 2]  # (B, 2, 61) d z_root
+            fused = kern is not None and cfg.use_dense and cfg.use_intra
+            if fused:  # dense and intra rows in one compiled pass
+                kern.vertex_rows(
+                    dp.vertices.contiguous().numpy(),
+                    p.vertices.contiguous().numpy(),
+                    k_np,
+                    valid.contiguous().numpy(),
+                    c_dense,
+                    tw.lambda_intra**0.5,
+                    droot.contiguous().numpy(),
+                    blocks.numpy(),
+                    rows_of["dense"],
+                    rows_of["intra"],
+                )
+            duv = None
+            if cfg.use_dense and not fused:
+                duv = project_jacobian(p.vertices, K) @ dp.vertices  # (B, 2, Vf, 2, 61)
+            for name, n in layout:
+                o = rows_of.get(name)
+                rows = slice(o, None if o is None else o + n)
+                if name == "dense" and not fused:
+                    blocks[:, :, rows] = (c_dense * valid[..., None, None] * duv).reshape(b, 2, -1, n_p)
+                elif name == "sil":
+                    bi, bw, _ = boundary
+                    xb = torch.gather(p.vertices, 2, bi[..., None].expand(-1, -1, -1, 3))
+                    dxb = torch.gather(dp.vertices, 2, bi[..., None, None].expand(-1, -1, -1, 3, n_p))
+                    duv_b = project_jacobian(xb, K) @ dxb  # (B, 2, Nb, 2, 61)
+                    _, grad = sample_bilinear(obs.sdf, project_k(xb, K), with_grad=True)  # (B, 2, Nb, 2)
+                    jr = (grad[..., None, :] @ duv_b)[..., 0, :]  # (B, 2, Nb, 61)
+                    blocks[:, :, rows] = (tw.lambda_sil**0.5 * scale) * bw[..., None] * jr
+                elif name == "key":
+                    kp = p.keypoints[:, :, fit_kp]
+                    dk = project_jacobian(kp, K) @ dp.keypoints[:, :, fit_kp]  # (B, 2, 6, 2, 61)
+                    kv = obs.key_valid.reshape(b, 2, len(fit_kp)).to(dt)
+                    blocks[:, :, rows] = ((tw.lambda_key**0.5 * scale) * kv[..., None, None] * dk).reshape(
+                        b, 2, -1, n_p
+                    )
+                elif name == "intra" and not fused:
+                    dz = dp.vertices[..., 2, :] - droot[:, :, None]
+                    blocks[:, :, rows] = -(tw.lambda_intra**0.5) * valid[..., None] * dz
+                elif name == "inter":
+                    dense.append(tw.lambda_inter**0.5 * torch.cat([droot[:, 0], -droot[:, 1]], -1)[:, None])
+                elif name == "beta":
+                    blocks[:, :, rows] = tw.lambda_beta**0.5 * eye[:10]
+                elif name == "pose":
+                    _, pose, _, _ = split_params(x)
+                    on = ((pose - self.pose_mean).norm(dim=-1) > tw.t_theta).to(dt)  # (B, 2)
+                    blocks[:, :, rows] = tw.lambda_theta**0.5 * on[..., None, None] * eye[10:55]
+                elif name == "sym":
+                    e2 = torch.eye(2 * n_p, dtype=dt)
+                    dense.append((tw.lambda_sym**0.5 * (e2[0:10] - e2[61:71])).expand(b, -1, -1))
+                elif name == "temporal":
+                    blocks[:, :, rows] = -(tw.lambda_tau**0.5) * eye
+                elif name == "overlap":
+                    dense.append(self._overlap_rows(p, dp, overlap, tw))
+                elif name == "scale":
+                    blocks[:, :, rows] = 0.0
+                    blocks[:, :, o, :10] = tw.lambda_s**0.5 * dp.palm
+            dense_t = torch.cat(dense, 1) if dense else x.new_zeros(b, 0, 2 * n_p)
+            out = BlockJacobian(blocks, block_rows_t, dense_t, dense_rows_t)
+            return (out, heads(p, x)) if with_residual else out
+
+        jac.returns_residual = with_residual
+        return jac
+
+    @staticmethod
+    def _overlap_rows(p, dp, overlap, tw: TermWeights) -> Tensor:
+        """``(B, k, 122)`` rows of Omega_overlap (Eq. 5.11): ``d o_ij = -o_ij (c_i - c_j) . (dc_i - dc_j) /
+        (s_i^2 + s_j^2)`` (the widths are constants of the segment)."""
+        pairs, mask, sig = overlap
+        b, _, n_s = p.centres.shape[:3]
+        n_p = dp.centres.shape[-1]
+        c = p.centres.reshape(b, -1, 3)
+        dc = dp.centres.reshape(b, 2 * n_s, 3, n_p)  # each sphere's derivative w.r.t. its own hand
+        sg = sig.reshape(b, -1)
+        i, j = pairs[..., 0], pairs[..., 1]
+        ci = torch.gather(c, 1, i[..., None].expand(-1, -1, 3))
+        cj = torch.gather(c, 1, j[..., None].expand(-1, -1, 3))
+        si, sj = torch.gather(sg, 1, i), torch.gather(sg, 1, j)
+        o = pair_overlap(ci, si, cj, sj)
+        do = (-(tw.lambda_n**0.5) * mask.to(o.dtype) * o / (si * si + sj * sj))[..., None] * (ci - cj)  # (B, k, 3)
+        di = (do[..., None, :] @ torch.gather(dc, 1, i[..., None, None].expand(-1, -1, 3, n_p)))[..., 0, :]
+        dj = (do[..., None, :] @ torch.gather(dc, 1, j[..., None, None].expand(-1, -1, 3, n_p)))[..., 0, :]
+        out = di.new_zeros(b, i.shape[1], 2, n_p)  # d o / d c_i on c_i's hand, minus the same on c_j's
+        out.scatter_add_(2, (i // n_s)[..., None, None].expand(-1, -1, 1, n_p), di[:, :, None])
+        out.scatter_add_(2, (j // n_s)[..., None, None].expand(-1, -1, 1, n_p), -dj[:, :, None])
+        return out.reshape(b, -1, 2 * n_p)
 
     @staticmethod
     def _jacobian_mode(cfg: FitterConfig, b: int, batch_only: bool = False) -> str:
@@ -463,8 +659,9 @@ class Tracker:
             rows.append(torch.stack([on(h, torch.arange(N_HAND) < 10) for h in range(2)]))
         return torch.cat(rows)
 
-    def _selections(self, x: Tensor, obs: Observations, K: np.ndarray, cfg: FitterConfig):
-        """Boundary vertices (renders of the current estimates) and overlap pairs at ``x (B, 122)``."""
+    def _selections(self, x: Tensor, obs: Observations, K: np.ndarray, cfg: FitterConfig, sigmas: Tensor | None = None):
+        """Boundary vertices (renders of the current estimates) and overlap pairs at ``x (B, 122)``; ``sigmas
+        (B, 2, S)``: the overlap Gaussians' widths to reuse (``None``: from the radii of the current shape)."""
         boundary = overlap = None
         if not (cfg.use_sil or cfg.use_overlap or cfg.use_dense or cfg.use_intra):
             return boundary, overlap
@@ -484,16 +681,51 @@ class Tracker:
             )
         if cfg.use_overlap:
             with torch.no_grad():
-                c, r = self.model.collision_spheres(out)
-                sig = r * (1.0 / 3.0)
-                pairs, mask = select_overlap_pairs(c, sig, self.candidates, cfg.overlap_pairs)
+                c = self.poser(x).centres
+                sig = self.overlap_sigmas(betas) if sigmas is None else sigmas
+                pairs, mask = select_overlap_pairs(c, sig, self.candidate_pairs, cfg.overlap_pairs)
             overlap = (pairs, mask, sig)
         return boundary, overlap
 
+    def overlap_sigmas(self, betas: Tensor) -> Tensor:
+        """``betas (B, 2, 10)`` -> ``(B, 2, S)`` the widths ``r / 3`` of the overlap Gaussians (energies docstring)."""
+        with torch.no_grad():
+            r = torch.stack([self.model.spheres[h].radii(betas[:, h].to(self.dtype)) for h in range(2)], 1)
+        return r * SPHERE_TO_SIGMA
+
+    @property
+    def radius_lipschitz(self) -> float:
+        """An upper bound of ``|r(beta') - r(beta)| / |beta' - beta|`` over every sphere (metres per unit):
+        ``0.95 max_{s,u} |D c_s - D p_u|_F``, the Frobenius norm of the difference of a sphere centre's and a
+        surface sample's shape directions bounds how fast their distance changes (a minimum of such distances
+        changes no faster than the fastest)."""
+        if getattr(self, "_lipschitz", None) is None:
+            from hands.models.two_hands import RADIUS_FACTOR
+
+            out = 0.0
+            for sph in self.model.spheres:
+                m = sph.model
+                sd = m.shapedirs.double()[..., :10]
+                pdir = torch.einsum("ut,utck->uck", sph.surface_bary.double(), sd[sph.surface_vertices]).flatten(1)
+                kdirs = torch.cat([m.J_regressor.double() @ sd.flatten(1), sd[m.fingertip_ids].flatten(1)])
+                cdir = sph.weights.double() @ kdirs[sph._kp_index]
+                fro2 = (cdir**2).sum(1)[:, None] + (pdir**2).sum(1)[None] - 2.0 * cdir @ pdir.T
+                out = max(out, RADIUS_FACTOR * float(fro2.clamp_min(0).sqrt().max()))
+            self._lipschitz = out
+        return self._lipschitz
+
     def solve_frame(
-        self, x0: Tensor, obs: Observations, K: np.ndarray, prev: Tensor | None, cfg: FitterConfig | None = None
+        self,
+        x0: Tensor,
+        obs: Observations,
+        K: np.ndarray,
+        prev: Tensor | None,
+        cfg: FitterConfig | None = None,
+        sigmas: Tensor | None = None,
     ) -> tuple[Tensor, Tensor]:
         """``cfg.iterations`` LM iterations (in ``boundary_updates`` segments) from ``x0 (B, 122)``; then A.6.
+        ``sigmas (B, 2, S)``: the overlap Gaussians' widths (:meth:`overlap_sigmas`; ``None``: from the start
+        shape).
 
         Returns:
             ``x (B, 122)`` and the final energy ``(B,)`` (``sum lambda r^2``, before the recovery).
@@ -506,11 +738,17 @@ class Tracker:
         n_seg = max(1, min(cfg.boundary_updates, cfg.iterations))
         its = [cfg.iterations // n_seg + (i < cfg.iterations % n_seg) for i in range(n_seg)]
         energy = None
+        if sigmas is None and cfg.use_overlap:
+            sigmas = self.overlap_sigmas(x.reshape(-1, 2, N_HAND)[..., :10])
         for n_it in its:
-            boundary, overlap = self._selections(x, obs, K, cfg)
+            boundary, overlap = self._selections(x, obs, K, cfg, sigmas)
             fn = self.residual_fn(obs, k_t, cfg, prev, boundary, overlap)
-            pattern = self.sparsity(cfg, prev, boundary, overlap) if cfg.jacobian.endswith("-sparse") else None
             jac = self._jacobian_mode(cfg, len(obs))
+            pattern = None
+            if jac == "analytic":
+                jac = self.analytic_jacobian(obs, k_t, cfg, prev, boundary, overlap, with_residual=cfg.lookahead)
+            elif cfg.jacobian.endswith("-sparse"):
+                pattern = self.sparsity(cfg, prev, boundary, overlap)
             if jac == "central64":
                 jac = self.central64_jacobian(obs, k_t, cfg, prev, boundary, overlap, pattern)
             res = solve(
@@ -523,6 +761,7 @@ class Tracker:
                 damping=cfg.weights.mu,
                 ftol=0.0,
                 xtol=0.0,
+                lookahead=cfg.lookahead,
             )
             x, energy = res.x, 2.0 * res.cost
         if cfg.recovery:
@@ -588,12 +827,16 @@ class Tracker:
         )
         k_t = torch.as_tensor(K, dtype=dt)
         fn = self.residual_fn(obs_c, k_t, init_cfg, symmetric=False)
+        jac = self._jacobian_mode(self.config, b * c, batch_only=True)
+        sparse = self.config.jacobian.endswith("-sparse") and jac != "analytic"
+        if jac == "analytic":
+            jac = self.analytic_jacobian(obs_c, k_t, init_cfg, symmetric=False)
         res = solve(
             fn,
             xflat,
             iterations=self.config.init_iterations,
-            jacobian=self._jacobian_mode(self.config, b * c, batch_only=True),
-            jac_sparsity=self.sparsity(init_cfg, symmetric=False) if self.config.jacobian.endswith("-sparse") else None,
+            jacobian=jac,
+            jac_sparsity=self.sparsity(init_cfg, symmetric=False) if sparse else None,
             mode=self.config.lm_mode,
             damping=self.config.weights.mu,
             ftol=0.0,
@@ -611,6 +854,13 @@ class Tracker:
         best = per_hand.reshape(b, c, 2).argmin(1)  # (B, 2)
         xs = xs.reshape(b, c, 2, N_HAND)
         return torch.stack([xs[torch.arange(b), best[:, h], h] for h in range(2)], 1).reshape(b, 2 * N_HAND)
+
+
+def _kernels_if_available():
+    """The compiled loops (:mod:`hands.papers.rgb2hands._kernels`) or ``None`` when numba does not import."""
+    from hands.papers.rgb2hands import _kernels
+
+    return _kernels if _kernels.AVAILABLE else None
 
 
 def recover(x: Tensor, t_r: float, pose_mean: Tensor | None = None) -> Tensor:
@@ -643,14 +893,20 @@ def _check_k(K) -> np.ndarray:
 
 
 def _solve_guarded(
-    tr: Tracker, x0: Tensor, obs: Observations, k: np.ndarray, prev_t: Tensor | None, cfg: FitterConfig
+    tr: Tracker,
+    x0: Tensor,
+    obs: Observations,
+    k: np.ndarray,
+    prev_t: Tensor | None,
+    cfg: FitterConfig,
+    sigmas: Tensor | None = None,
 ) -> tuple[Tensor, Tensor]:
     """:meth:`Tracker.solve_frame` on the batch; if the energy is not finite at the start of some sequence (its
     previous estimate cannot be evaluated on this frame's observations, seen once without the temporal term), those
     sequences are solved one at a time and a sequence that still cannot start is re-initialised from this frame
     (:meth:`Tracker.initialise`, as on a first frame) — the spirit of the automatic recovery of A.6."""
     try:
-        return tr.solve_frame(x0, obs, k, prev_t, cfg)
+        return tr.solve_frame(x0, obs, k, prev_t, cfg, sigmas)
     except ValueError as e:
         if "not finite at x0" not in str(e):
             raise
@@ -659,7 +915,7 @@ def _solve_guarded(
         one = obs.take(slice(j, j + 1))
         prev = None if prev_t is None else prev_t[j : j + 1]
         try:
-            x, en = tr.solve_frame(x0[j : j + 1], one, k, prev, cfg)
+            x, en = tr.solve_frame(x0[j : j + 1], one, k, prev, cfg, None if sigmas is None else sigmas[j : j + 1])
         except ValueError as e:
             if "not finite at x0" not in str(e):
                 raise
@@ -719,6 +975,8 @@ def track_sequences(
     xs = [torch.zeros(n, 2 * N_HAND, dtype=dt) for n in lengths]
     energy = [np.zeros(n) for n in lengths]
     runtime = [np.full(n, prep_ms) for n in lengths]
+    sig_ref: list[Tensor | None] = [None] * n_seq
+    beta_ref: list[Tensor | None] = [None] * n_seq
     for t in range(t_max):
         tic = time.perf_counter()
         live = [s for s in range(n_seq) if lengths[s] > t]
@@ -735,7 +993,20 @@ def track_sequences(
         else:
             x0 = torch.stack([xs[s][t - 1] for s in live])
             prev_t = x0.clone()
-        x, e = _solve_guarded(tr, x0, obs, k, prev_t, cfg)
+        sigmas = None
+        if cfg.use_overlap:  # the collision radii, refreshed when the shape moved (FitterConfig.radius_refresh)
+            b0 = x0.reshape(-1, 2, N_HAND)[..., :10]
+            stale = [
+                j
+                for j, s in enumerate(live)
+                if sig_ref[s] is None or float((b0[j] - beta_ref[s]).norm(dim=-1).max()) > cfg.radius_refresh
+            ]
+            if stale:
+                fresh = tr.overlap_sigmas(b0[stale])
+                for i, j in enumerate(stale):
+                    sig_ref[live[j]], beta_ref[live[j]] = fresh[i], b0[j].clone()
+            sigmas = torch.stack([sig_ref[s] for s in live])
+        x, e = _solve_guarded(tr, x0, obs, k, prev_t, cfg, sigmas)
         ms = 1e3 * (time.perf_counter() - tic) / len(live)
         for j, s in enumerate(live):
             xs[s][t] = x[j]

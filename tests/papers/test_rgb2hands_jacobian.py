@@ -1,0 +1,188 @@
+"""The fitter's closed-form Jacobians (hand model, every term) against torch.func forward mode, float64."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from hands.data.motion import MotionConfig, default_camera, generate_motion
+from hands.models.rotations import axis_angle_left_jacobian, axis_angle_to_matrix, skew
+from hands.models.two_hands import TwoHandModel
+from hands.papers.rgb2hands import _kernels as K
+from hands.papers.rgb2hands import energies as E
+from hands.papers.rgb2hands import fitter as F
+
+PX = 64
+F_NAMES = ("seg_prob", "dense", "heat", "intra", "inter")
+
+
+@pytest.fixture(scope="module")
+def model64():
+    return TwoHandModel(dtype=torch.float64)
+
+
+def _block_diagonal(jac_full: torch.Tensor) -> torch.Tensor:
+    """``jacfwd`` of a batched function, ``(B, ..., B, P)`` -> the per-problem ``(B, ..., P)``."""
+    b = jac_full.shape[0]
+    idx = torch.arange(b)
+    return jac_full.movedim(-2, 1)[idx, idx]
+
+
+@pytest.mark.parametrize("scale", [0.0, 1e-4, 0.05, 0.7, 3.0])
+def test_left_jacobian_turns_axis_angle_changes_into_world_angular_velocity(scale):
+    g = torch.Generator().manual_seed(3)
+    w = torch.randn(6, 3, generator=g, dtype=torch.float64) * scale
+    for i in range(6):
+        d = torch.func.jacfwd(axis_angle_to_matrix)(w[i])  # (3, 3, 3): d R / d w_k in the last axis
+        jl = axis_angle_left_jacobian(w[i])
+        pred = torch.stack([skew(jl[:, k]) @ axis_angle_to_matrix(w[i]) for k in range(3)], -1)
+        torch.testing.assert_close(d, pred, rtol=0, atol=1e-13)
+    assert axis_angle_left_jacobian(w.float()).dtype == torch.float32
+
+
+BACKENDS = ["torch", pytest.param("numba", marks=pytest.mark.skipif(not K.AVAILABLE, reason="numba missing"))]
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_posed_points_and_their_jacobian_match_forward_mode(model64, backend):
+    poser = E.StackedPoser(model64, E.fit_vertex_subset(model64, 60))
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(3, 2 * E.N_HAND, generator=g, dtype=torch.float64) * 0.4
+    x.view(3, 2, E.N_HAND)[:, :, 58:61] = torch.tensor([0.0, 0.0, 0.5], dtype=torch.float64)
+    posed, jac = poser.jacobian(x, backend=backend)
+    ref = poser(x)
+    for name in ("vertices", "keypoints", "centres", "palm"):
+        torch.testing.assert_close(getattr(posed, name), getattr(ref, name), rtol=0, atol=1e-12)
+
+    def fn(xx):
+        p = poser(xx)
+        return p.vertices, p.keypoints, p.centres, p.palm
+
+    full = torch.func.jacfwd(fn)(x)
+    for name, jf in zip(("vertices", "keypoints", "centres"), full[:3], strict=True):
+        jd = _block_diagonal(jf).reshape(*jf.shape[:4], 2, E.N_HAND)
+        mine = getattr(jac, name)
+        for h in range(2):
+            torch.testing.assert_close(mine[:, h], jd[:, h, :, :, h], rtol=0, atol=1e-12)
+            assert float(jd[:, h, :, :, 1 - h].abs().max()) == 0.0  # a hand's points ignore the other hand
+    jp = _block_diagonal(full[3]).reshape(3, 2, 2, E.N_HAND)
+    for h in range(2):
+        torch.testing.assert_close(jac.palm[:, h], jp[:, h, h, :10], rtol=0, atol=1e-14)
+        assert float(jp[:, h, h, 10:].abs().max()) == 0.0
+    _, no_centres = poser.jacobian(x, centres=False, backend=backend)
+    assert no_centres.centres.shape[2] == 0
+    torch.testing.assert_close(no_centres.vertices, jac.vertices, rtol=0, atol=0)
+
+
+@pytest.mark.skipif(not K.AVAILABLE, reason="numba missing")
+def test_compiled_and_torch_jacobians_agree_in_float32():
+    model = TwoHandModel(dtype=torch.float32)
+    poser = E.StackedPoser(model, E.fit_vertex_subset(model, 200))
+    g = torch.Generator().manual_seed(5)
+    x = torch.randn(4, 2 * E.N_HAND, generator=g) * 0.5
+    x.view(4, 2, E.N_HAND)[:, :, 58:61] = torch.tensor([0.0, 0.0, 0.5])
+    (pa, ja), (pb, jb) = poser.jacobian(x, backend="numba"), poser.jacobian(x, backend="torch")
+    for name in ("vertices", "keypoints", "centres"):
+        torch.testing.assert_close(getattr(pa, name), getattr(pb, name), rtol=0, atol=1e-6)
+        scale = float(getattr(jb, name).abs().max())
+        torch.testing.assert_close(getattr(ja, name), getattr(jb, name), rtol=0, atol=2e-6 * scale)
+    with pytest.raises(ValueError, match="backend"):
+        poser.jacobian(x, backend="cuda")
+
+
+def test_bilinear_gradient_is_the_interpolants_derivative_and_zero_where_clamped():
+    g = torch.Generator().manual_seed(1)
+    img = torch.randn(1, 2, 7, 9, generator=g, dtype=torch.float64)
+    uv = torch.rand(1, 2, 40, 2, generator=g, dtype=torch.float64) * torch.tensor([11.0, 9.0]) - 1.0
+    uv[0, 0, 0] = torch.tensor([8.0, 6.0])  # the last column and row
+    val, grad = E.sample_bilinear(img, uv, with_grad=True)
+    torch.testing.assert_close(val, E.sample_bilinear(img, uv), rtol=0, atol=0)
+    uv_req = uv.clone().requires_grad_(True)
+    E.sample_bilinear(img, uv_req).sum().backward()
+    torch.testing.assert_close(grad, uv_req.grad, rtol=0, atol=1e-12)
+    out = (uv[..., 0] < 0) | (uv[..., 0] > 8)
+    assert bool(out.any()) and float(grad[..., 0][out].abs().max()) == 0.0
+
+
+@pytest.mark.parametrize("variant", ["all", "no_dense", "no_prior", "first_frame"])
+def test_residual_jacobian_matches_forward_mode_for_every_term(model64, variant):
+    cam = default_camera().resized(PX, PX)
+    mo = generate_motion(1, MotionConfig(regime="rgb2hands", n_frames=2))  # hands close: overlap pairs selected
+    arr = F.observation_arrays_from_truth(mo.vertices[:2], mo.keypoints[:2], cam.K, PX, PX, model64)
+    cfg = F.FitterConfig(dtype="float64")
+    tr = F.Tracker(model64, cfg)
+    obs = E.prepare_observations(*[arr[k] for k in F_NAMES], tr.features, tr.alpha, dtype=torch.float64)
+    x = np.concatenate([np.broadcast_to(mo.betas, (2, 2, 10)), mo.pose[:2], mo.global_orient[:2], mo.transl[:2]], -1)
+    g = torch.Generator().manual_seed(2)
+    x = torch.as_tensor(x.reshape(2, -1)) + 0.02 * torch.randn(2, 2 * E.N_HAND, generator=g, dtype=torch.float64)
+    prev = x + 0.01 * torch.randn(x.shape, generator=g, dtype=torch.float64)
+    boundary, overlap = tr._selections(x, obs, cam.K, cfg)
+    assert bool(overlap[1].any()) and bool(boundary[1].gt(0).any())
+    sym = True
+    if variant == "no_dense":
+        cfg = dataclasses.replace(cfg, use_dense=False, use_key=False)
+    elif variant == "no_prior":
+        cfg = dataclasses.replace(cfg, use_prior=False, use_temporal=False, use_scale=False)
+    elif variant == "first_frame":  # the initialisation's energy: no boundary, overlap, previous frame, symmetry
+        cfg = dataclasses.replace(cfg, use_sil=False, use_intra=False, use_inter=False, use_overlap=False)
+        prev, boundary, overlap, sym = None, None, None, False
+    k = torch.as_tensor(cam.K)
+    fn = tr.residual_fn(obs, k, cfg, prev, boundary, overlap, symmetric=sym)
+    mine = tr.analytic_jacobian(obs, k, cfg, prev, boundary, overlap, symmetric=sym)(x).to_dense()
+    ref = _block_diagonal(torch.func.jacfwd(fn)(x))
+    assert mine.shape == ref.shape
+    assert float((mine - ref).abs().max()) <= 1e-11 * float(ref.abs().max())
+
+
+def test_candidate_list_selects_the_same_overlap_pairs_as_the_matrix(model64):
+    cands = E.overlap_candidates(model64)
+    g = torch.Generator().manual_seed(4)
+    c = torch.randn(3, 2, model64.spheres[0].n_spheres, 3, generator=g, dtype=torch.float64) * 0.03
+    sig = torch.rand(3, 2, c.shape[2], generator=g, dtype=torch.float64) * 0.005 + 0.002
+    p1, m1 = E.select_overlap_pairs(c, sig, cands, 16)
+    p2, m2 = E.select_overlap_pairs(c, sig, torch.nonzero(cands), 16)
+    assert torch.equal(p1, p2) and torch.equal(m1, m2)
+    assert bool(cands[p1[..., 0], p1[..., 1]].all())
+
+
+def test_analytic_fitter_tracks_like_forward_mode():
+    model = TwoHandModel(dtype=torch.float32)
+    cam = default_camera().resized(PX, PX)
+    mo = generate_motion(0, MotionConfig(regime="rgb2hands", n_frames=2))
+    arr = F.observation_arrays_from_truth(mo.vertices[:2], mo.keypoints[:2], cam.K, PX, PX, model)
+    truth = np.concatenate([mo.betas, mo.pose[0], mo.global_orient[0], mo.transl[0]], -1).reshape(-1)
+    fwd = F.track_sequence(arr, cam.K, F.FitterConfig(jacobian="forward-sparse"), model, init=truth)
+    ana = F.track_sequence(arr, cam.K, F.FitterConfig(jacobian="analytic"), model, init=truth)
+    np.testing.assert_allclose(ana.energy, fwd.energy, rtol=1e-3)
+    np.testing.assert_allclose(ana.keypoints3d, fwd.keypoints3d, atol=1e-4)
+
+
+def test_collision_radii_change_no_faster_than_the_lipschitz_bound_that_sets_their_refresh():
+    model = TwoHandModel(dtype=torch.float64)
+    tr = F.Tracker(model, F.FitterConfig(dtype="float64"))
+    lip = tr.radius_lipschitz
+    assert 0.0 < lip < 0.01  # metres per unit |beta| (the FitterConfig.radius_refresh docstring)
+    g = torch.Generator().manual_seed(6)
+    b0 = torch.randn(16, 2, 10, generator=g, dtype=torch.float64)
+    step = torch.randn(16, 2, 10, generator=g, dtype=torch.float64) * 0.05
+    r0 = tr.overlap_sigmas(b0) * 3.0
+    r1 = tr.overlap_sigmas(b0 + step) * 3.0
+    ratio = (r1 - r0).abs() / step.norm(dim=-1, keepdim=True)
+    assert float(ratio.max()) <= lip
+    assert float(ratio.max()) > 0.05 * lip  # the bound is not vacuous
+
+
+def test_radius_refresh_zero_recomputes_every_frame_and_the_default_stays_close():
+    model = TwoHandModel(dtype=torch.float32)
+    cam = default_camera().resized(PX, PX)
+    mo = generate_motion(2, MotionConfig(regime="rgb2hands", n_frames=3))
+    arr = F.observation_arrays_from_truth(mo.vertices[:3], mo.keypoints[:3], cam.K, PX, PX, model)
+    truth = np.concatenate([mo.betas, mo.pose[0], mo.global_orient[0], mo.transl[0]], -1).reshape(-1)
+    every = F.track_sequence(arr, cam.K, F.FitterConfig(radius_refresh=0.0), model, init=truth)
+    default = F.track_sequence(arr, cam.K, F.FitterConfig(), model, init=truth)
+    np.testing.assert_allclose(default.keypoints3d, every.keypoints3d, atol=2e-4)
+    with pytest.raises(ValueError, match="radius_refresh"):
+        F.FitterConfig(radius_refresh=-1.0)
