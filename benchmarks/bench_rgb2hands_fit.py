@@ -65,10 +65,17 @@ def aligned_error_mm(results, seqs) -> float:
     return 1e3 * float(np.median(np.concatenate(errs)))
 
 
-def scipy_time_to_energy(fn64, x0: np.ndarray, target: float) -> tuple[float, float, float, int]:
+def scipy_time_to_energy(fn64, x0: np.ndarray, target: float, jac64=None) -> tuple[float, float, float, int]:
     """Seconds until scipy's LM first evaluates an energy <= ``target`` (1e-6 relative slack); its final energy,
-    total seconds, nfev."""
+    total seconds, nfev. ``jac64``: ``x (1, P) -> J (1, R, P)`` handed to scipy (else its own differences)."""
     from scipy.optimize import least_squares
+
+    jac = "2-point"
+    if jac64 is not None:
+
+        def jac(x):
+            with torch.no_grad():
+                return jac64(torch.from_numpy(x)[None])[0].numpy()
 
     reached = [None]
     t0 = time.process_time()
@@ -80,7 +87,7 @@ def scipy_time_to_energy(fn64, x0: np.ndarray, target: float) -> tuple[float, fl
             reached[0] = time.process_time() - t0
         return r
 
-    sol = least_squares(fun, x0, method="lm", max_nfev=20000)
+    sol = least_squares(fun, x0, method="lm", jac=jac, max_nfev=20000)
     total = time.process_time() - t0
     return (reached[0] if reached[0] is not None else float("nan")), 2.0 * float(sol.cost), total, int(sol.nfev)
 
@@ -92,9 +99,11 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=6)
     ap.add_argument("--threads", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--dtype", nargs="+", default=["float32", "float64"])
-    ap.add_argument("--jacobian", nargs="+", default=["central64-sparse", "forward-sparse", "central-sparse"])
+    ap.add_argument("--jacobian", nargs="+", default=["analytic", "forward-sparse"])
     ap.add_argument("--scipy-frames", type=int, default=2)
-    ap.add_argument("--scipy-jacobian", default="central", help="our Jacobian in the scipy comparison (coloured)")
+    ap.add_argument(
+        "--scipy-jacobian", default="analytic", help="our Jacobian in the scipy comparison (analytic or coloured)"
+    )
     args = ap.parse_args()
 
     model = TwoHandModel(dtype=torch.float32)
@@ -148,7 +157,7 @@ def main() -> None:
     # ------------------------------------------------------------------ scipy on the same residual function
     cfg64 = F.FitterConfig(dtype="float64", boundary_updates=1)
     tr64 = F.Tracker(model, cfg64)
-    ratios = []
+    ratios, ratios_a = [], []
     print(
         f"\nscipy.optimize.least_squares(method='lm') vs hands.fitting.solve, float64, one segment, "
         f"{args.scipy_frames} frame(s):"
@@ -164,14 +173,19 @@ def main() -> None:
         fn = tr64.residual_fn(obs, torch.as_tensor(cam.K), cfg64, prev, boundary, overlap)
 
         pattern = tr64.sparsity(cfg64, prev, boundary, overlap)
+        k64 = torch.as_tensor(cam.K)
+        analytic = tr64.analytic_jacobian(obs, k64, cfg64, prev, boundary, overlap)
 
-        def ours(fn=fn, prev=prev, pattern=pattern, jac=args.scipy_jacobian):
+        def dense_jac(x, analytic=analytic):
+            return analytic(x).to_dense()
+
+        def ours(fn=fn, prev=prev, pattern=pattern, analytic=analytic, jac=args.scipy_jacobian):
             return solve(
                 fn,
                 prev,
                 iterations=10,
-                jacobian=jac,
-                jac_sparsity=pattern,
+                jacobian=analytic if jac == "analytic" else jac,
+                jac_sparsity=None if jac == "analytic" else pattern,
                 mode="levenberg",
                 damping=1.0,
                 ftol=0.0,
@@ -186,11 +200,20 @@ def main() -> None:
         t_reach, e_scipy, t_total, nfev = scipy_time_to_energy(fn, prev[0].numpy(), e_ours)
         ratios.append(t_reach / t_ours)
         print(
-            f"  frame {s}: start {2.0 * float(r.history_cost[0, 0]):.4f}, ours {e_ours:.4f} in {1e3 * t_ours:.0f} ms; "
-            f"scipy reaches it after {1e3 * t_reach:.0f} ms, converges to {e_scipy:.4f} after {1e3 * t_total:.0f} ms "
-            f"({nfev} evaluations): {t_reach / t_ours:.1f}x"
+            f"  frame {s}: start {2.0 * float(r.history_cost[0, 0]):.4f}, ours {e_ours:.4f} in {1e3 * t_ours:.1f} ms; "
+            f"scipy (own differences) reaches it after {1e3 * t_reach:.0f} ms, converges to {e_scipy:.4f} after "
+            f"{1e3 * t_total:.0f} ms ({nfev} evaluations): {t_reach / t_ours:.1f}x"
         )
-    print(f"speed-up vs scipy reaching the same energy (median): {float(np.median(ratios)):.1f}x, target >= 10x")
+        t_reach_a, e_a, t_total_a, nfev_a = scipy_time_to_energy(fn, prev[0].numpy(), e_ours, dense_jac)
+        ratios_a.append(t_reach_a / t_ours)
+        print(
+            f"           scipy given our analytic Jacobian reaches it after {1e3 * t_reach_a:.0f} ms, converges to "
+            f"{e_a:.4f} after {1e3 * t_total_a:.0f} ms ({nfev_a} evaluations): {t_reach_a / t_ours:.1f}x"
+        )
+    print(
+        f"speed-up vs scipy reaching the same energy (median): {float(np.median(ratios)):.1f}x with its own "
+        f"differences, {float(np.median(ratios_a)):.1f}x given our Jacobian; target >= 10x"
+    )
     for key, ms in best.items():
         if ms == min(best.values()):
             print(f"fastest variant: {key} at {ms:.1f} ms/frame")

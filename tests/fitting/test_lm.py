@@ -417,3 +417,60 @@ def test_import_hands_fitting_does_not_import_torch():
     code = "import sys, hands.fitting; print('torch' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
+
+
+def _two_block_problem():
+    """Two independent exponential fits (parameters 0-1 and 2-3) plus one row coupling them (x0 - x2)."""
+    t = torch.linspace(0, 1, 12, dtype=torch.float64)
+    true = torch.tensor([[2.0, -1.0, 0.5, 0.7], [1.0, 0.3, 1.5, -0.4]], dtype=torch.float64)
+    y = torch.cat([true[:, :1] * torch.exp(true[:, 1:2] * t), true[:, 2:3] * torch.exp(true[:, 3:4] * t)], 1)
+
+    def fn(x):
+        a = x[:, :1] * torch.exp(x[:, 1:2] * t)
+        b = x[:, 2:3] * torch.exp(x[:, 3:4] * t)
+        return torch.cat([a, b, 0.1 * (x[:, :1] - x[:, 2:3])], 1) - torch.cat(
+            [y, 0.1 * (true[:, :1] - true[:, 2:3])], 1
+        )
+
+    def block(x):
+        from hands.fitting import BlockJacobian
+
+        e1, e2 = torch.exp(x[:, 1:2] * t), torch.exp(x[:, 3:4] * t)
+        blocks = torch.stack(
+            [torch.stack([e1, x[:, :1] * t * e1], -1), torch.stack([e2, x[:, 2:3] * t * e2], -1)], 1
+        )  # (B, 2, 12, 2)
+        dense = torch.zeros(x.shape[0], 1, 4, dtype=x.dtype)
+        dense[:, 0, 0], dense[:, 0, 2] = 0.1, -0.1
+        rows = torch.arange(24).reshape(2, 12)
+        return BlockJacobian(blocks, rows, dense, torch.tensor([24]))
+
+    return fn, block, true
+
+
+def test_block_jacobian_is_the_dense_jacobian_and_solves_like_it():
+    from hands.fitting.lm import _normal
+
+    fn, block, true = _two_block_problem()
+    x = true + 0.1
+    ref = torch.func.jacfwd(fn)(x)[torch.arange(2), :, torch.arange(2)]  # (B, R, P)
+    jb = block(x)
+    assert jb.shape == tuple(ref.shape)
+    torch.testing.assert_close(jb.to_dense(), ref, rtol=0, atol=1e-12)
+    r = fn(x)
+    for got, want in zip(jb.normal(r), _normal(ref, r), strict=True):
+        torch.testing.assert_close(got, want, rtol=0, atol=1e-12)
+    x0 = true + torch.tensor([0.3, -0.2, -0.2, 0.3], dtype=torch.float64)
+    a = solve(fn, x0, jacobian=block, iterations=30)
+    b = solve(fn, x0, jacobian="forward", iterations=30)
+    torch.testing.assert_close(a.x, b.x, rtol=0, atol=1e-9)
+    torch.testing.assert_close(a.x, true, rtol=0, atol=1e-6)
+
+    def with_residual(xx):
+        return block(xx), fn(xx)
+
+    with_residual.returns_residual = True
+    c = solve(fn, x0, jacobian=with_residual, iterations=30, lookahead=True)
+    torch.testing.assert_close(c.x, a.x, rtol=0, atol=1e-9)
+    assert c.n_residual_evals == 1  # every trial's residual came with its Jacobian
+    with pytest.raises(ValueError, match="BlockJacobian"):
+        solve(fn, x0, jacobian=block, iterations=2, weights=torch.ones(25, dtype=torch.float64))

@@ -186,3 +186,10 @@ def test_radius_refresh_zero_recomputes_every_frame_and_the_default_stays_close(
     np.testing.assert_allclose(default.keypoints3d, every.keypoints3d, atol=2e-4)
     with pytest.raises(ValueError, match="radius_refresh"):
         F.FitterConfig(radius_refresh=-1.0)
+
+
+def test_fitter_heads_without_the_compiled_loops_match_forward_mode(model64, monkeypatch):
+    """The torch formulation (what runs where numba is missing) of the dense and intra rows."""
+    monkeypatch.setattr(F, "_kernels_if_available", lambda: None)
+    monkeypatch.setattr(E, "_kernels_available", lambda: False)
+    test_residual_jacobian_matches_forward_mode_for_every_term(model64, "all")

@@ -39,7 +39,8 @@ def vertex_jacobian(q, offs, c, omega, e, vt, dp, sdirs, skin_j, skin_w, desc, o
         dp: ``(2, 15, B, 3, n, 3)`` ``d p~ / d w_m,i`` (corrective offsets); sdirs: ``(2, n, 3, 10)``;
         skin_j, skin_w: ``(2, n, K)`` the nonzero skinning joints and weights (weight 0 = padding);
         desc: ``(16, 16)`` ``desc[m, j] = 1`` when ``j`` is ``m`` or below it.
-        out_x: ``(B, 2, n, 3)`` posed vertices (before the translation); out_j: ``(B, 2, n, 3, 61)``, zeroed.
+        out_x: ``(B, 2, n, 3)`` posed vertices (before the translation); out_j: ``(B, 2, n, 3, 61)`` (every
+        entry written).
     """
     nb, _, n, _ = vt.shape
     nk = skin_j.shape[2]
@@ -49,6 +50,9 @@ def vertex_jacobian(q, offs, c, omega, e, vt, dp, sdirs, skin_j, skin_w, desc, o
     for b in range(nb):
         for h in range(2):
             for v in range(n):
+                for a in range(3):
+                    for col in range(out_j.shape[4]):
+                        out_j[b, h, v, a, col] = 0.0
                 p0, p1, p2 = vt[b, h, v, 0], vt[b, h, v, 1], vt[b, h, v, 2]
                 for a in range(3):
                     for d in range(3):
@@ -123,13 +127,16 @@ def rigid_jacobian(q, offs, c, omega, dc, r_rest, r_dirs, jdirs, joint, desc, ou
         q, offs, c, omega: as :func:`vertex_jacobian`; dc: ``(B, 2, 16, 3, 10)`` ``dc_k/dbeta``;
         r_rest: ``(B, 2, N, 3)`` rest positions; r_dirs: ``(2, N, 3, 10)`` their shape directions;
         jdirs: ``(2, 16, 3, 10)`` rest joint shape directions; joint: ``(2, N)`` the carrying joint.
-        out_x: ``(B, 2, N, 3)``; out_j: ``(B, 2, N, 3, 61)``, zeroed.
+        out_x: ``(B, 2, N, 3)``; out_j: ``(B, 2, N, 3, 61)`` (every entry written).
     """
     nb, _, n, _ = r_rest.shape
     nj = q.shape[2]
     for b in range(nb):
         for h in range(2):
             for v in range(n):
+                for a in range(3):
+                    for col in range(out_j.shape[4]):
+                        out_j[b, h, v, a, col] = 0.0
                 j = joint[h, v]
                 x = np.empty(3, dtype=r_rest.dtype)
                 for a in range(3):

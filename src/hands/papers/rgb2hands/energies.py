@@ -413,10 +413,10 @@ class StackedPoser:
         sj, sw = jb["skin"]
         npy = [t.contiguous().numpy() for t in (q, offs, c, omega, e, vt, dp, dc)]
         xv = torch.empty(b, 2, n, 3, dtype=dt)
-        jv = torch.zeros(b, 2, n, 3, N_HAND, dtype=dt)
+        jv = torch.empty(b, 2, n, 3, N_HAND, dtype=dt)
         kern.vertex_jacobian(*npy[:7], jb["sdirs_np"], sj, sw, jb["desc_np"], xv.numpy(), jv.numpy())
         xr = torch.empty(b, 2, n_rigid, 3, dtype=dt)
-        jr = torch.zeros(b, 2, n_rigid, 3, N_HAND, dtype=dt)
+        jr = torch.empty(b, 2, n_rigid, 3, N_HAND, dtype=dt)
         rdirs = jb["rigid_dirs_np"][:, :n_rigid]
         joint = np.ascontiguousarray(jb["rigid_j_np"][:, :n_rigid])
         kern.rigid_jacobian(
@@ -907,8 +907,12 @@ def select_overlap_pairs(centres: Tensor, sigmas: Tensor, candidates: Tensor, k:
     c = centres.reshape(b, -1, 3)
     s = sigmas.reshape(b, -1)
     cand = torch.nonzero(candidates) if candidates.dtype == torch.bool else candidates
-    i, j = cand[:, 0], cand[:, 1]
-    o = pair_overlap(c[:, i], s[:, i], c[:, j], s[:, j])  # (B, Nc)
+    n = c.shape[1]
+    flat = cand[:, 0] * n + cand[:, 1]
+    d2 = torch.cdist(c, c, compute_mode="donot_use_mm_for_euclid_dist").reshape(b, -1)[:, flat] ** 2
+    s2 = (s[:, :, None] ** 2 + s[:, None] ** 2).reshape(b, -1)[:, flat]
+    prod = (s[:, :, None] * s[:, None]).reshape(b, -1)[:, flat]
+    o = (2.0 * prod / s2) ** 1.5 * torch.exp(-d2 / (2.0 * s2))  # pair_overlap of every candidate (B, Nc)
     k = min(k, int(cand.shape[0]))
     val, top = o.topk(k, dim=1)
     return cand[top], val > 1e-8

@@ -2,8 +2,8 @@
 
 ``f(nu) = Phi_dense + Phi_sil + Phi_key + Phi_intra + Phi_inter + Omega_0 + Omega_overlap + Omega_scale``
 (:mod:`hands.papers.rgb2hands.energies`, weights A.5), minimised per frame by the batched Levenberg-Marquardt of
-:func:`hands.fitting.solve` with a fixed number of iterations (10, Eq. 5.13), ``torch.func`` forward-mode Jacobians,
-then the error recovery of A.6 (a hand whose articulation norm exceeds ``t_r`` is rescaled to norm ``t_r``: the
+:func:`hands.fitting.solve` with a fixed number of iterations (10, Eq. 5.13) and closed-form Jacobians
+(:meth:`Tracker.analytic_jacobian`), then the error recovery of A.6 (a hand whose articulation norm exceeds ``t_r`` is rescaled to norm ``t_r``: the
 closest pose inside the threshold; measured from the model's mean pose, see the energies module docstring).
 
 Time order and batching: frame ``t`` of a sequence starts from frame ``t - 1``'s result and its temporal term
@@ -14,8 +14,10 @@ evaluation fast (:func:`track_batch` does it for a whole ``TwoHandFrames`` set, 
 (preprocessing share, boundary selection renders, LM) divided by the number of sequences in that step.
 
 Within a frame the iterations are split into ``boundary_updates`` segments; at the start of each the silhouette's
-boundary vertices are chosen from a render of the current estimate, the collision radii are recomputed from the
-current shape and the overlapping sphere pairs are selected (energies module docstring).
+boundary vertices are chosen from a render of the current estimate and the overlapping sphere pairs are selected
+(energies module docstring). The collision radii (a function of the shape alone) are those of the shape at the start
+of the frame, recomputed when it moved by more than ``FitterConfig.radius_refresh`` (a Lipschitz bound keeps the
+radii within 0.1 mm of the current shape's).
 
 Initialisation of the first frame (no previous frame; ``init`` overrides it): mean shape, mean pose; each hand
 placed so that its middle-finger MCP projects onto the centroid of its segmentation, at the depth ``z = f L / l``
@@ -25,15 +27,23 @@ the other hand's depth, else 0.5 m); the global rotation is the best of the 24 r
 hand's own dense + keypoint cost after ``init_iterations`` LM iterations of those terms from every candidate, all
 candidates in one batch). No temporal term on the first frame.
 
-Speed (``benchmarks/bench_rgb2hands_fit.py``, 64 px, 4 sequences x 3 frames, float32, process CPU time, on the
-shared 2-core machine at load 3.6-4.7, niced): 1 thread, ``"forward-sparse"`` 174-198 ms/frame batched
-over the 4 sequences, 350-400 ms sequential; ``"central64-sparse"`` 195-210 ms sequential, 240-260 ms batched
-(same energies and 3-D errors). 2 threads were 10x slower under that load (thread contention). One LM segment in
-float64 with the coloured central Jacobian is 7x faster than ``scipy.optimize.least_squares`` reaching the same
-energy (3.8x with forward mode). The targets (20 ms, 10x) are NOT met: the Jacobian of both hands' 200 fit vertices
-dominates; ``torch.func.jvp`` of every op with a broadcast/scalar operand goes through Python reference
-decompositions in torch 2.13 (~0.35 ms each), which is why plain forward passes (central differences) win at B = 1.
-An analytic LBS Jacobian is the remaining route.
+Jacobian: the hand model's derivatives in closed form (:meth:`StackedPoser.jacobian
+<hands.papers.rgb2hands.energies.StackedPoser.jacobian>`: the left Jacobian of SO(3) carried down the kinematic
+chain, the pose correctives, the shape) chained with every term's own derivative, held per hand
+(:class:`hands.fitting.lm.BlockJacobian`: the zeros between the hands are never formed, ``J^T J`` is two 61 x 61
+products plus the few coupling rows) and computed by compiled loops (:mod:`hands.papers.rgb2hands._kernels`, numba;
+the torch formulation runs where numba is missing). The residuals come from the same pass (``lookahead``). The
+``torch.func`` and finite-difference Jacobians remain selectable (``FitterConfig.jacobian``) and are what the tests
+check the closed form against.
+
+Speed (``python benchmarks/bench_rgb2hands_fit.py --sequences 4 --frames 6``, 64 px, float32, 10 LM iterations in 2
+segments, process CPU time, one thread, otherwise idle 2-core machine, 2026-12-16): 42 ms per frame batched over 4
+sequences (90 ms one sequence at a time), against 174-198 ms with coloured forward mode (the previous default);
+2 threads: 53 ms wall. The target of 20 ms is NOT met: after the Jacobian (~10 ms of it), the boundary selection
+renders (2 per frame, ~2 ms each), the observation preprocessing (~4 ms), the collision radii (~3 ms) and the
+dispatch of ~300 small torch operations per iteration remain. One LM segment in float64 reaches its energy 24x
+faster than ``scipy.optimize.least_squares(method="lm")`` with its own finite differences (target 10x), 1.7x when
+scipy is given our analytic Jacobian (the Jacobian is the difference).
 """
 
 from __future__ import annotations
@@ -112,12 +122,13 @@ class FitterConfig:
         init_iterations: LM iterations per rotation candidate on the first frame.
         lm_mode: ``"levenberg"`` (Eq. 5.13: ``J^T J + mu I``, ``mu`` = :attr:`TermWeights.mu` at the start, then
             adapted) or ``"marquardt"``.
-        jacobian: :func:`hands.fitting.solve`'s ``jacobian`` (``"forward"``: torch.func forward mode), or
+        jacobian: ``"analytic"`` (default): the closed form of :meth:`Tracker.analytic_jacobian`; or
+            :func:`hands.fitting.solve`'s ``jacobian`` (``"forward"``: torch.func forward mode), or
             ``"forward-sparse"``: forward mode with one tangent per colour of the structural pattern
             (:meth:`Tracker.sparsity`; exact, fewer tangents; any torch Jacobian takes the ``-sparse`` suffix), or
             ``"central64-sparse"``: coloured central differences on a float64 twin (:meth:`Tracker.central64_jacobian`,
-            exact at float32 precision, faster for small batches), or ``"auto-sparse"`` (default): central64 for
-            batches of <= 2 problems, forward otherwise.
+            exact at float32 precision), or ``"auto-sparse"``: central64 for batches of <= 2 problems, forward
+            otherwise (the default before the closed form; 4-5x slower).
         dtype: ``"float32"`` or ``"float64"``.
         lookahead: :func:`hands.fitting.solve`'s ``lookahead`` (the Jacobian, and with ``"analytic"`` the
             residuals from the same pass, at every trial point: one model pass per iteration).
@@ -424,8 +435,8 @@ class Tracker:
             fused = kern is not None and cfg.use_dense and cfg.use_intra
             if fused:  # dense and intra rows in one compiled pass
                 kern.vertex_rows(
-                    dp.vertices.contiguous().numpy(),
-                    p.vertices.contiguous().numpy(),
+                    dp.vertices.numpy(),  # strided views (the tips follow the fit vertices): no copies
+                    p.vertices.numpy(),
                     k_np,
                     valid.contiguous().numpy(),
                     c_dense,
@@ -447,9 +458,8 @@ class Tracker:
                     bi, bw, _ = boundary
                     xb = torch.gather(p.vertices, 2, bi[..., None].expand(-1, -1, -1, 3))
                     dxb = torch.gather(dp.vertices, 2, bi[..., None, None].expand(-1, -1, -1, 3, n_p))
-                    duv_b = project_jacobian(xb, K) @ dxb  # (B, 2, Nb, 2, 61)
                     _, grad = sample_bilinear(obs.sdf, project_k(xb, K), with_grad=True)  # (B, 2, Nb, 2)
-                    jr = (grad[..., None, :] @ duv_b)[..., 0, :]  # (B, 2, Nb, 61)
+                    jr = ((grad[..., None, :] @ project_jacobian(xb, K)) @ dxb)[..., 0, :]  # (B, 2, Nb, 61)
                     blocks[:, :, rows] = (tw.lambda_sil**0.5 * scale) * bw[..., None] * jr
                 elif name == "key":
                     kp = p.keypoints[:, :, fit_kp]
