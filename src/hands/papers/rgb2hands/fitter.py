@@ -3,8 +3,9 @@
 ``f(nu) = Phi_dense + Phi_sil + Phi_key + Phi_intra + Phi_inter + Omega_0 + Omega_overlap + Omega_scale``
 (:mod:`hands.papers.rgb2hands.energies`, weights A.5), minimised per frame by the batched Levenberg-Marquardt of
 :func:`hands.fitting.solve` with a fixed number of iterations (10, Eq. 5.13) and closed-form Jacobians
-(:meth:`Tracker.analytic_jacobian`), then the error recovery of A.6 (a hand whose articulation norm exceeds ``t_r`` is rescaled to norm ``t_r``: the
-closest pose inside the threshold; measured from the model's mean pose, see the energies module docstring).
+(:meth:`Tracker.analytic_jacobian`), then the error recovery of A.6 (a hand whose articulation norm exceeds ``t_r``
+is rescaled to norm ``t_r``: the closest pose inside the threshold; measured from the model's mean pose, see the
+energies module docstring).
 
 Time order and batching: frame ``t`` of a sequence starts from frame ``t - 1``'s result and its temporal term
 (``lambda_tau``) refers to it, so the frames of one sequence are solved one after another; :func:`track_sequences`
