@@ -46,9 +46,21 @@ def test_left_jacobian_turns_axis_angle_changes_into_world_angular_velocity(scal
 BACKENDS = ["torch", pytest.param("numba", marks=pytest.mark.skipif(not K.AVAILABLE, reason="numba missing"))]
 
 
+@pytest.fixture(scope="module")
+def model64_correctives():
+    """The built-in hand has no pose correctives (posedirs = 0); a MANO file has: random ones exercise them."""
+    model = TwoHandModel(dtype=torch.float64)
+    g = torch.Generator().manual_seed(9)
+    for hand in model.hands:
+        hand.posedirs.copy_(torch.randn(hand.posedirs.shape, generator=g, dtype=torch.float64) * 1e-3)
+    return model
+
+
 @pytest.mark.parametrize("backend", BACKENDS)
-def test_posed_points_and_their_jacobian_match_forward_mode(model64, backend):
-    poser = E.StackedPoser(model64, E.fit_vertex_subset(model64, 60))
+@pytest.mark.parametrize("correctives", [False, True])
+def test_posed_points_and_their_jacobian_match_forward_mode(model64, model64_correctives, backend, correctives):
+    model = model64_correctives if correctives else model64
+    poser = E.StackedPoser(model, E.fit_vertex_subset(model, 60))
     g = torch.Generator().manual_seed(0)
     x = torch.randn(3, 2 * E.N_HAND, generator=g, dtype=torch.float64) * 0.4
     x.view(3, 2, E.N_HAND)[:, :, 58:61] = torch.tensor([0.0, 0.0, 0.5], dtype=torch.float64)
@@ -193,3 +205,13 @@ def test_fitter_heads_without_the_compiled_loops_match_forward_mode(model64, mon
     monkeypatch.setattr(F, "_kernels_if_available", lambda: None)
     monkeypatch.setattr(E, "_kernels_available", lambda: False)
     test_residual_jacobian_matches_forward_mode_for_every_term(model64, "all")
+
+
+def test_dense_gradients_at_pixels_equal_the_full_image_ones():
+    g = np.random.default_rng(0)
+    dense = g.normal(size=(3, 9, 11))
+    mask = g.random((9, 11)) > 0.3
+    rr, cc = np.nonzero(mask)
+    torch.testing.assert_close(
+        E._dense_gradients_at(dense, mask, rr, cc), E._dense_gradients(dense, mask)[rr, cc], rtol=0, atol=0
+    )

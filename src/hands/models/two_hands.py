@@ -201,12 +201,30 @@ class BoneSpheres(nn.Module):
         return torch.einsum("sk,bkc->bsc", self.weights, self.rest_keypoints(betas))
 
     def radii(self, betas: Tensor) -> Tensor:
-        """``(B, K')`` betas -> ``(B, S)`` radii in metres (0.95 x distance to the shaped rest surface)."""
-        m = self.model
-        v = m.v_template + torch.einsum("bk,vck->bvc", betas.to(m.v_template), m.shapedirs[..., : betas.shape[1]])
-        pts = torch.einsum("ut,butc->buc", self.surface_bary, v[:, self.surface_vertices])  # (B, U, 3) surface
+        """``(B, K')`` betas -> ``(B, S)`` radii in metres (0.95 x distance to the shaped rest surface).
+
+        The surface samples are linear in ``betas`` (``p = p_0 + P betas``, the barycentric mix of the shaped
+        template made once), so shaping them is one matmul instead of a gather of ``3 U`` template vertices."""
+        p0, pdirs = self._surface_basis()
+        k = betas.shape[1]
+        pts = (p0 + betas.to(p0) @ pdirs[:k]).reshape(betas.shape[0], -1, 3)  # (B, U, 3) surface
         c = self.rest_centers(betas)
         return RADIUS_FACTOR * torch.cdist(c, pts).amin(dim=2)
+
+    def _surface_basis(self) -> tuple[Tensor, Tensor]:
+        """``p_0 (3U,)`` and ``P (K, 3U)`` of the rest surface samples (made on first use, in the model's
+        dtype and device; not a buffer, so old state dicts load unchanged)."""
+        m = self.model
+        key = (m.v_template.dtype, m.v_template.device)
+        cached = getattr(self, "_surf_cache", None)
+        if cached is None or cached[0] != key:
+            with torch.no_grad():
+                p0 = torch.einsum("ut,utc->uc", self.surface_bary, m.v_template[self.surface_vertices])
+                sd = m.shapedirs[self.surface_vertices]  # (U, 3, 3, K)
+                pd = torch.einsum("ut,utck->kuc", self.surface_bary, sd)
+                cached = (key, p0.reshape(-1).contiguous(), pd.reshape(pd.shape[0], -1).contiguous())
+            self._surf_cache = cached
+        return cached[1], cached[2]
 
     def forward(self, output: HandOutput, betas: Tensor) -> tuple[Tensor, Tensor]:
         """Posed sphere centres and radii.

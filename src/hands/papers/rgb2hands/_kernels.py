@@ -28,8 +28,8 @@ except Exception:  # noqa: BLE001 - any import failure means: use torch
         return wrap if not args or not callable(args[0]) else args[0]
 
 
-@njit(cache=True, fastmath=False)
-def vertex_jacobian(q, offs, c, omega, e, vt, dp, sdirs, skin_j, skin_w, desc, out_x, out_j):  # pragma: no cover
+@njit(cache=True, fastmath=True)
+def vertex_jacobian(q, offs, c, omega, e, vt, dp, sdirs, skin_j, skin_w, desc, cor, out_x, out_j):  # pragma: no cover
     """Skinned vertices with pose correctives.
 
     Args:
@@ -38,7 +38,8 @@ def vertex_jacobian(q, offs, c, omega, e, vt, dp, sdirs, skin_j, skin_w, desc, o
         e: ``(B, 2, 16, 3, 10)`` ``dc_k/dbeta - Q_k dJ_k/dbeta``; vt: ``(B, 2, n, 3)`` rest vertices;
         dp: ``(2, 15, B, 3, n, 3)`` ``d p~ / d w_m,i`` (corrective offsets); sdirs: ``(2, n, 3, 10)``;
         skin_j, skin_w: ``(2, n, K)`` the nonzero skinning joints and weights (weight 0 = padding);
-        desc: ``(16, 16)`` ``desc[m, j] = 1`` when ``j`` is ``m`` or below it.
+        desc: ``(16, 16)`` ``desc[m, j] = 1`` when ``j`` is ``m`` or below it; cor: ``(2, n, 15)`` 1 where the
+        vertex has pose correctives of joint ``m + 1`` (``dp`` is not read elsewhere; the built-in hand has none).
         out_x: ``(B, 2, n, 3)`` posed vertices (before the translation); out_j: ``(B, 2, n, 3, 61)`` (every
         entry written).
     """
@@ -101,6 +102,8 @@ def vertex_jacobian(q, offs, c, omega, e, vt, dp, sdirs, skin_j, skin_w, desc, o
                         out_j[b, h, v, 2, col] = o0 * z1 - o1 * z0
                 # pose correctives: M d p~ / d w_m,i
                 for m in range(1, nj):
+                    if cor[h, v, m - 1] == 0:
+                        continue
                     for i in range(3):
                         d0 = dp[h, m - 1, b, i, v, 0]
                         d1 = dp[h, m - 1, b, i, v, 1]
@@ -119,7 +122,7 @@ def vertex_jacobian(q, offs, c, omega, e, vt, dp, sdirs, skin_j, skin_w, desc, o
                     out_j[b, h, v, a, 58 + a] = 1.0
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=True)
 def rigid_jacobian(q, offs, c, omega, dc, r_rest, r_dirs, jdirs, joint, desc, out_x, out_j):  # pragma: no cover
     """Points carried by one joint (the joints themselves, the sphere centres): ``x = Q_j r + offs_j``.
 
@@ -183,7 +186,7 @@ def sparse_skin(weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return joints, w
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=True)
 def vertex_rows(jv, xv, kmat, valid, c_dense, c_intra, root_dz, out, off_dense, off_intra):  # pragma: no cover
     """The dense-matching and intra-depth rows of the fit vertices straight into a block Jacobian.
 
@@ -224,7 +227,7 @@ def vertex_rows(jv, xv, kmat, valid, c_dense, c_intra, root_dz, out, off_dense, 
                     out[b, h, ri, p] = ci * (j2 - root_dz[b, h, p])
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=True)
 def kinematics(aa, rest_j, jdirs, parents, rot, q, c, dc, omega, offs, e, dr):  # pragma: no cover
     """Rotations, forward kinematics and their derivatives of every hand (float64 inside).
 

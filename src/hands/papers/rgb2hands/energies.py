@@ -289,6 +289,9 @@ class StackedPoser:
             "kp_rest_dirs": kp_rest_dirs,
             "pdirs": self.pdirs.reshape(2 * (nj - 1), 9, -1),  # (2 x 15, 9, 3n)
             "rest_dirs": torch.cat([self._sdirs2, self.pdirs], 1).contiguous(),  # (2, 10 + 135, 3n)
+            # (2, n, 15): the vertex has pose correctives of joint m + 1
+            "cor": (self.pdirs.reshape(2, nj - 1, 9, -1, 3) != 0).any(-1).any(2).transpose(1, 2).contiguous(),
+            "has_correctives": bool((self.pdirs != 0).any()),
             "levels": levels,
         }
         return self._jbuf
@@ -379,8 +382,11 @@ class StackedPoser:
         n = self.v0.shape[1]
         coef = torch.cat([betas, feats], -1).transpose(0, 1)  # (2, B, 145)
         vt = (self.v0.reshape(2, 1, -1) + coef @ jb["rest_dirs"]).reshape(2, b, n, 3).transpose(0, 1)
-        dr = dr.permute(1, 2, 0, 3, 4).reshape(2 * m1, b * 3, 9)
-        dp = (dr @ jb["pdirs"]).reshape(2, m1, b, 3, n, 3)  # d p~ / d w_m,i
+        if jb["has_correctives"]:
+            dr = dr.permute(1, 2, 0, 3, 4).reshape(2 * m1, b * 3, 9)
+            dp = (dr @ jb["pdirs"]).reshape(2, m1, b, 3, n, 3)  # d p~ / d w_m,i
+        else:  # no pose correctives (the built-in hand): nothing to differentiate
+            dp = torch.zeros(2, m1, 1, 3, 1, 3, dtype=dt)
         n_rigid = jb["rigid_j"].shape[1] if centres else nj
         rj = jb["rigid_j"][:, :n_rigid]
         hi = torch.arange(2)[:, None]
@@ -414,7 +420,9 @@ class StackedPoser:
         npy = [t.contiguous().numpy() for t in (q, offs, c, omega, e, vt, dp, dc)]
         xv = torch.empty(b, 2, n, 3, dtype=dt)
         jv = torch.empty(b, 2, n, 3, N_HAND, dtype=dt)
-        kern.vertex_jacobian(*npy[:7], jb["sdirs_np"], sj, sw, jb["desc_np"], xv.numpy(), jv.numpy())
+        if "cor_np" not in jb:
+            jb["cor_np"] = jb["cor"].numpy().astype(np.uint8)
+        kern.vertex_jacobian(*npy[:7], jb["sdirs_np"], sj, sw, jb["desc_np"], jb["cor_np"], xv.numpy(), jv.numpy())
         xr = torch.empty(b, 2, n_rigid, 3, dtype=dt)
         jr = torch.empty(b, 2, n_rigid, 3, N_HAND, dtype=dt)
         rdirs = jb["rigid_dirs_np"][:, :n_rigid]
@@ -446,8 +454,11 @@ class StackedPoser:
         xv = wy.sum(3)  # (B, 2, n, 3) before translation
         z = torch.einsum("mj,bhvjc->bhvmc", jb["desc"], wy) - jb["wdesc"][None, ..., None] * c[:, :, None]
         blend = (self.w[None] @ q.reshape(b, 2, nj, 9)).reshape(b, 2, n, 3, 3)  # M per vertex
-        dp = dp.permute(2, 0, 4, 1, 3, 5)  # (B, 2, n, 15, 3i, 3d)
-        d_cor = blend.reshape(-1, 3, 3) @ dp.reshape(-1, 3 * m1, 3).transpose(1, 2)  # (B 2 n, 3c, 45)
+        if jb["has_correctives"]:
+            dp = dp.permute(2, 0, 4, 1, 3, 5)  # (B, 2, n, 15, 3i, 3d)
+            d_cor = blend.reshape(-1, 3, 3) @ dp.reshape(-1, 3 * m1, 3).transpose(1, 2)  # (B 2 n, 3c, 45)
+        else:
+            d_cor = torch.zeros(b, 2, n, 3, 3 * m1, dtype=dt)
         d_beta_v = blend @ self.sdirs + (self.w[None] @ e.reshape(b, 2, nj, -1)).reshape(b, 2, n, 3, N_BETAS)
         jv = torch.empty(b, 2, n, 3, N_HAND, dtype=dt)
         rot_v = _cross_columns(omega, z)  # (B, 2, n, 3c, 16, 3i)
@@ -636,6 +647,22 @@ def _subpixel(heat: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> tuple[np.
     return rows + dr, cols + dc
 
 
+def _dense_gradients_at(dense: np.ndarray, mask: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+    """:func:`_dense_gradients` at the pixels ``(rows, cols) (N,)`` only: ``(N, 3, 2)`` (the same values)."""
+    h, w = mask.shape
+    out = np.zeros((rows.size, dense.shape[0], 2))
+    here = dense[:, rows, cols]  # (3, N)
+    for ax, (dr, dc) in enumerate(((0, 1), (1, 0))):
+        rf, cf, rb, cb = rows + dr, cols + dc, rows - dr, cols - dc
+        fwd = (rf < h) & (cf < w) & mask[np.minimum(rf, h - 1), np.minimum(cf, w - 1)]
+        bwd = (rb >= 0) & (cb >= 0) & mask[np.maximum(rb, 0), np.maximum(cb, 0)]
+        df = dense[:, np.minimum(rf, h - 1), np.minimum(cf, w - 1)] - here
+        db = here - dense[:, np.maximum(rb, 0), np.maximum(cb, 0)]
+        grad = np.where(fwd & bwd, 0.5 * (df + db), np.where(fwd, df, np.where(bwd, db, 0.0)))
+        out[..., ax] = np.where(mask[rows, cols], grad, 0.0).T
+    return out
+
+
 def _dense_gradients(dense: np.ndarray, mask: np.ndarray) -> np.ndarray:
     """Image gradients ``(H, W, 3, 2)`` (d/du, d/dv) of the dense map ``(3, H, W)`` inside ``mask``: central
     differences where both neighbours are in the mask, one-sided where one is, 0 where none is."""
@@ -727,7 +754,7 @@ def prepare_observations(
             uv_i = np.stack([cc[a], rr[a]], 1).astype(np.float64)
             if psi_subpixel:
                 dn = np.asarray(dense[i], dtype=np.float64)
-                g = _dense_gradients(dn, mask)[rr[a], cc[a]]  # (V, 3, 2)
+                g = _dense_gradients_at(dn, mask, rr[a], cc[a])  # (V, 3, 2)
                 res = dn[:, rr[a], cc[a]].T - np.asarray(features, dtype=np.float64)  # (V, 3)
                 gtg = np.einsum("vci,vcj->vij", g, g) + 1e-6 * np.eye(2)
                 step = -np.linalg.solve(gtg, np.einsum("vci,vc->vi", g, res)[..., None])[..., 0]
