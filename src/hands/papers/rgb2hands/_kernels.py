@@ -28,6 +28,24 @@ except Exception:  # noqa: BLE001 - any import failure means: use torch
         return wrap if not args or not callable(args[0]) else args[0]
 
 
+@njit(cache=True, fastmath=True, inline="always")
+def _rotation_columns(out_j, b, h, v, omega, m, z0, z1, z2):  # pragma: no cover
+    """``out_j[b, h, v, :, cols of w_m] = omega[b, h, m, :, i] x z`` for the three axes ``i`` of joint ``m``."""
+    for i in range(3):
+        o0, o1, o2 = omega[b, h, m, 0, i], omega[b, h, m, 1, i], omega[b, h, m, 2, i]
+        col = 55 + i if m == 0 else 10 + 3 * (m - 1) + i
+        out_j[b, h, v, 0, col] = o1 * z2 - o2 * z1
+        out_j[b, h, v, 1, col] = o2 * z0 - o0 * z2
+        out_j[b, h, v, 2, col] = o0 * z1 - o1 * z0
+
+
+@njit(cache=True, fastmath=True, inline="always")
+def _zero_point(out_j, b, h, v):  # pragma: no cover
+    for a in range(3):
+        for col in range(out_j.shape[4]):
+            out_j[b, h, v, a, col] = 0.0
+
+
 @njit(cache=True, fastmath=True)
 def vertex_jacobian(q, offs, c, omega, e, vt, dp, sdirs, skin_j, skin_w, desc, cor, out_x, out_j):  # pragma: no cover
     """Skinned vertices with pose correctives.
@@ -51,9 +69,7 @@ def vertex_jacobian(q, offs, c, omega, e, vt, dp, sdirs, skin_j, skin_w, desc, c
     for b in range(nb):
         for h in range(2):
             for v in range(n):
-                for a in range(3):
-                    for col in range(out_j.shape[4]):
-                        out_j[b, h, v, a, col] = 0.0
+                _zero_point(out_j, b, h, v)
                 p0, p1, p2 = vt[b, h, v, 0], vt[b, h, v, 1], vt[b, h, v, 2]
                 for a in range(3):
                     for d in range(3):
@@ -94,12 +110,7 @@ def vertex_jacobian(q, offs, c, omega, e, vt, dp, sdirs, skin_j, skin_w, desc, c
                     z0 -= wm * c[b, h, m, 0]
                     z1 -= wm * c[b, h, m, 1]
                     z2 -= wm * c[b, h, m, 2]
-                    for i in range(3):
-                        o0, o1, o2 = omega[b, h, m, 0, i], omega[b, h, m, 1, i], omega[b, h, m, 2, i]
-                        col = 55 + i if m == 0 else 10 + 3 * (m - 1) + i
-                        out_j[b, h, v, 0, col] = o1 * z2 - o2 * z1
-                        out_j[b, h, v, 1, col] = o2 * z0 - o0 * z2
-                        out_j[b, h, v, 2, col] = o0 * z1 - o1 * z0
+                    _rotation_columns(out_j, b, h, v, omega, m, z0, z1, z2)
                 # pose correctives: M d p~ / d w_m,i
                 for m in range(1, nj):
                     if cor[h, v, m - 1] == 0:
@@ -137,9 +148,7 @@ def rigid_jacobian(q, offs, c, omega, dc, r_rest, r_dirs, jdirs, joint, desc, ou
     for b in range(nb):
         for h in range(2):
             for v in range(n):
-                for a in range(3):
-                    for col in range(out_j.shape[4]):
-                        out_j[b, h, v, a, col] = 0.0
+                _zero_point(out_j, b, h, v)
                 j = joint[h, v]
                 x = np.empty(3, dtype=r_rest.dtype)
                 for a in range(3):
@@ -153,15 +162,8 @@ def rigid_jacobian(q, offs, c, omega, dc, r_rest, r_dirs, jdirs, joint, desc, ou
                 for m in range(nj):
                     if desc[m, j] == 0.0:
                         continue
-                    z0 = x[0] - c[b, h, m, 0]
-                    z1 = x[1] - c[b, h, m, 1]
-                    z2 = x[2] - c[b, h, m, 2]
-                    for i in range(3):
-                        o0, o1, o2 = omega[b, h, m, 0, i], omega[b, h, m, 1, i], omega[b, h, m, 2, i]
-                        col = 55 + i if m == 0 else 10 + 3 * (m - 1) + i
-                        out_j[b, h, v, 0, col] = o1 * z2 - o2 * z1
-                        out_j[b, h, v, 1, col] = o2 * z0 - o0 * z2
-                        out_j[b, h, v, 2, col] = o0 * z1 - o1 * z0
+                    _rotation_columns(out_j, b, h, v, omega, m, x[0] - c[b, h, m, 0], x[1] - c[b, h, m, 1],
+                                      x[2] - c[b, h, m, 2])  # fmt: skip
                 for a in range(3):
                     for ll in range(10):
                         s = dc[b, h, j, a, ll]

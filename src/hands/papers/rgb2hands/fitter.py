@@ -37,14 +37,15 @@ the torch formulation runs where numba is missing). The residuals come from the 
 ``torch.func`` and finite-difference Jacobians remain selectable (``FitterConfig.jacobian``) and are what the tests
 check the closed form against.
 
-Speed (``python benchmarks/bench_rgb2hands_fit.py --sequences 4 --frames 6``, 64 px, float32, 10 LM iterations in 2
-segments, process CPU time, one thread, otherwise idle 2-core machine, 2026-12-16): 42 ms per frame batched over 4
-sequences (90 ms one sequence at a time), against 174-198 ms with coloured forward mode (the previous default);
-2 threads: 53 ms wall. The target of 20 ms is NOT met: after the Jacobian (~10 ms of it), the boundary selection
-renders (2 per frame, ~2 ms each), the observation preprocessing (~4 ms), the collision radii (~3 ms) and the
-dispatch of ~300 small torch operations per iteration remain. One LM segment in float64 reaches its energy 24x
-faster than ``scipy.optimize.least_squares(method="lm")`` with its own finite differences (target 10x), 1.7x when
-scipy is given our analytic Jacobian (the Jacobian is the difference).
+Speed (``python benchmarks/bench_rgb2hands_fit.py --sequences 4 --frames 6 --threads 1 2 --dtype float32``, 64 px,
+10 LM iterations in 2 segments, process CPU time, 2026-12-16; this VM's speed drifts by ~1.5x between runs, so
+compare within one run): batched over 4 sequences on one thread 35-53 ms per frame, 4.9x faster than coloured
+forward mode (the previous default) in the same run (53 vs 260 ms); one sequence at a time 92 ms (4.7x); 2 threads
+52 ms wall. The target of 20 ms is NOT met: besides the Jacobian (~1.8 ms per batched call, 12 calls per frame),
+the boundary selection renders (2 per frame, ~1.5-2 ms each), the observation preprocessing (~2-3 ms), the collision
+radii and the dispatch of ~300 small torch operations per iteration remain. One LM segment in float64 reaches its
+energy 22x faster than ``scipy.optimize.least_squares(method="lm")`` with its own finite differences (target 10x),
+1.6x when scipy is given our analytic Jacobian (the Jacobian is what makes the difference).
 """
 
 from __future__ import annotations
