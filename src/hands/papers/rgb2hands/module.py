@@ -51,6 +51,8 @@ import torch
 from torch import Tensor
 
 from hands.errors import HandsError
+from hands.papers.rgb2hands.config import MODEL as _CONFIG_MODEL
+from hands.papers.rgb2hands.config import TRAIN as _CONFIG_TRAIN
 from hands.papers.rgb2hands.frames import TwoHandFrames
 from hands.papers.rgb2hands.network import RGB2HandsNet, frame_heatmaps
 
@@ -69,27 +71,14 @@ __all__ = [
 
 #: loss terms in logging order
 TERMS = ("seg", "dense", "heat", "intra", "inter")
+#: the network's and the training's defaults: the spec defaults of :mod:`hands.papers.rgb2hands.config` (one
+#: source), without the row's ``method``, plus what only direct callers set (seed, mix, augmentation options)
 DEFAULTS: dict[str, dict[str, Any]] = {
-    "model": {
-        "width": 8,
-        "w_seg": 1.0,
-        "w_dense": 2.0,
-        "w_heat": 250.0,
-        "w_intra": 2.0,
-        "w_inter": 0.5,
-        "seg_hand_weight": 1.0,
-        "seg_lr_weight": 0.0,
-        "coords": False,
-    },
+    "model": {k: v for k, v in _CONFIG_MODEL.items() if k != "method"},
     "train": {
-        "steps": 2000,
-        "batch_size": 8,
-        "lr": 1e-3,
-        "warmup_steps": 100,
-        "schedule": "cosine",
+        **_CONFIG_TRAIN,
         "seed": 0,
         "mix": {"train_synthetic": 1.0, "train_reallike": 1.0},
-        "augment": True,
         "augmentation": {},
     },
 }
