@@ -207,11 +207,28 @@ def test_fitter_heads_without_the_compiled_loops_match_forward_mode(model64, mon
     test_residual_jacobian_matches_forward_mode_for_every_term(model64, "all")
 
 
+def _dense_gradients_image(dense: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Image gradients ``(H, W, 3, 2)`` (d/du, d/dv) of the dense map ``(3, H, W)`` inside ``mask``: central
+    differences where both neighbours are in the mask, one-sided where one is, 0 where none is."""
+    g = np.zeros((*mask.shape, 3, 2))
+    m = np.pad(mask, 1)
+    d = np.pad(dense, ((0, 0), (1, 1), (1, 1)))
+    for ax, (dr, dc) in enumerate(((0, 1), (1, 0))):
+        fwd = m[1 + dr : m.shape[0] - 1 + dr, 1 + dc : m.shape[1] - 1 + dc]
+        bwd = m[1 - dr : m.shape[0] - 1 - dr, 1 - dc : m.shape[1] - 1 - dc]
+        df = d[:, 1 + dr : d.shape[1] - 1 + dr, 1 + dc : d.shape[2] - 1 + dc] - dense
+        db = dense - d[:, 1 - dr : d.shape[1] - 1 - dr, 1 - dc : d.shape[2] - 1 - dc]
+        both = fwd & bwd
+        grad = np.where(both, 0.5 * (df + db), np.where(fwd, df, np.where(bwd, db, 0.0)))
+        g[..., ax] = np.where(mask, grad, 0.0).transpose(1, 2, 0)
+    return g
+
+
 def test_dense_gradients_at_pixels_equal_the_full_image_ones():
     g = np.random.default_rng(0)
     dense = g.normal(size=(3, 9, 11))
     mask = g.random((9, 11)) > 0.3
     rr, cc = np.nonzero(mask)
     torch.testing.assert_close(
-        E._dense_gradients_at(dense, mask, rr, cc), E._dense_gradients(dense, mask)[rr, cc], rtol=0, atol=0
+        E._dense_gradients_at(dense, mask, rr, cc), _dense_gradients_image(dense, mask)[rr, cc], rtol=0, atol=0
     )

@@ -211,6 +211,25 @@ class BoneSpheres(nn.Module):
         c = self.rest_centers(betas)
         return RADIUS_FACTOR * torch.cdist(c, pts).amin(dim=2)
 
+    @property
+    def radius_lipschitz(self) -> float:
+        """An upper bound of ``|r(beta') - r(beta)| / |beta' - beta|`` over every sphere (metres per unit):
+        ``RADIUS_FACTOR max_{s,u} |D c_s - D p_u|_F``, the Frobenius norm of the difference of a sphere centre's
+        and a surface sample's shape directions bounds how fast their distance changes (a minimum of such
+        distances changes no faster than the fastest). Made once, in float64."""
+        if getattr(self, "_lipschitz", None) is None:
+            m = self.model
+            with torch.no_grad():
+                pd = self._surface_basis()[1].double()  # (K, 3U), sample-major
+                k = pd.shape[0]
+                pdir = pd.reshape(k, -1, 3).permute(1, 2, 0).reshape(-1, 3 * k)  # (U, 3K) as (c, k)
+                sd = m.shapedirs.double()
+                kdirs = torch.cat([m.J_regressor.double() @ sd.flatten(1), sd[m.fingertip_ids].flatten(1)])
+                cdir = self.weights.double() @ kdirs[self._kp_index]  # (S, 3K)
+                fro2 = (cdir**2).sum(1)[:, None] + (pdir**2).sum(1)[None] - 2.0 * cdir @ pdir.T
+                self._lipschitz = RADIUS_FACTOR * float(fro2.clamp_min(0.0).sqrt().max())
+        return self._lipschitz
+
     def _surface_basis(self) -> tuple[Tensor, Tensor]:
         """``p_0 (3U,)`` and ``P (K, 3U)`` of the rest surface samples (made on first use, in the model's
         dtype and device; not a buffer, so old state dicts load unchanged)."""

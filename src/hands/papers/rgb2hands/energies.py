@@ -391,8 +391,9 @@ class StackedPoser:
         rj = jb["rigid_j"][:, :n_rigid]
         hi = torch.arange(2)[:, None]
         r_rest = rest_j
+        rkp = self.rest_keypoints_from(rest_j, betas)  # (B, 2, 21, 3)
         if centres:
-            c_rest = self.sph_w[None] @ self.rest_keypoints_from(rest_j, betas)  # (B, 2, S, 3)
+            c_rest = self.sph_w[None] @ rkp  # (B, 2, S, 3)
             r_rest = torch.cat([rest_j, c_rest], 2)  # (B, 2, 16 + S, 3)
         if use_numba:
             xv, jv, xr, jr = self._jacobian_numba(q, offs, c, omega, e, vt, dp, dc, r_rest.contiguous(), rj, n_rigid)
@@ -400,7 +401,7 @@ class StackedPoser:
             xv, jv, xr, jr = self._jacobian_torch(
                 q, offs, c, omega, e, vt, dp, dc, r_rest, rj, hi, n_rigid, betas.shape[0]
             )
-        return self._finish(xv, jv, xr, jr, tr, rest_j, betas)
+        return self._finish(xv, jv, xr, jr, tr, rkp)
 
     def _jacobian_numba(self, q, offs, c, omega, e, vt, dp, dc, r_rest, rj, n_rigid):
         from hands.papers.rgb2hands import _kernels as kern
@@ -480,14 +481,13 @@ class StackedPoser:
         jr[..., 58:61] = torch.eye(3, dtype=dt)
         return xv, jv, xr, jr
 
-    def _finish(self, xv, jv, xr, jr, tr, rest_j, betas) -> tuple[Posed, PosedJacobian]:
+    def _finish(self, xv, jv, xr, jr, tr, rkp) -> tuple[Posed, PosedJacobian]:
         jb = self._jacobian_buffers()
         nj = len(self.parents)
         xv = xv + tr[:, :, None]
         xr = xr + tr[:, :, None]
         kp = torch.cat([xr[:, :, :nj], xv[:, :, self.n_fit :]], 2)[:, :, self.kp_index]
         dkp = torch.cat([jr[:, :, :nj], jv[:, :, self.n_fit :]], 2)[:, :, self.kp_index]
-        rkp = self.rest_keypoints_from(rest_j, betas)
         diff = rkp[:, :, 9] - rkp[:, :, 0]
         palm = diff.norm(dim=-1)
         ddiff = jb["kp_rest_dirs"][:, 9] - jb["kp_rest_dirs"][:, 0]  # (2, 3, 10)
@@ -648,7 +648,9 @@ def _subpixel(heat: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> tuple[np.
 
 
 def _dense_gradients_at(dense: np.ndarray, mask: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
-    """:func:`_dense_gradients` at the pixels ``(rows, cols) (N,)`` only: ``(N, 3, 2)`` (the same values)."""
+    """Image gradients (d/du, d/dv) of the dense map ``(3, H, W)`` inside ``mask`` at the pixels ``(rows, cols)
+    (N,)``: ``(N, 3, 2)``; central differences where both neighbours are in the mask, one-sided where one is, 0
+    where none is (or the pixel is outside the mask)."""
     h, w = mask.shape
     out = np.zeros((rows.size, dense.shape[0], 2))
     here = dense[:, rows, cols]  # (3, N)
@@ -661,23 +663,6 @@ def _dense_gradients_at(dense: np.ndarray, mask: np.ndarray, rows: np.ndarray, c
         grad = np.where(fwd & bwd, 0.5 * (df + db), np.where(fwd, df, np.where(bwd, db, 0.0)))
         out[..., ax] = np.where(mask[rows, cols], grad, 0.0).T
     return out
-
-
-def _dense_gradients(dense: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    """Image gradients ``(H, W, 3, 2)`` (d/du, d/dv) of the dense map ``(3, H, W)`` inside ``mask``: central
-    differences where both neighbours are in the mask, one-sided where one is, 0 where none is."""
-    g = np.zeros((*mask.shape, 3, 2))
-    m = np.pad(mask, 1)
-    d = np.pad(dense, ((0, 0), (1, 1), (1, 1)))
-    for ax, (dr, dc) in enumerate(((0, 1), (1, 0))):
-        fwd = m[1 + dr : m.shape[0] - 1 + dr, 1 + dc : m.shape[1] - 1 + dc]
-        bwd = m[1 - dr : m.shape[0] - 1 - dr, 1 - dc : m.shape[1] - 1 - dc]
-        df = d[:, 1 + dr : d.shape[1] - 1 + dr, 1 + dc : d.shape[2] - 1 + dc] - dense
-        db = dense - d[:, 1 - dr : d.shape[1] - 1 - dr, 1 - dc : d.shape[2] - 1 - dc]
-        both = fwd & bwd
-        grad = np.where(both, 0.5 * (df + db), np.where(fwd, df, np.where(bwd, db, 0.0)))
-        g[..., ax] = np.where(mask, grad, 0.0).transpose(1, 2, 0)
-    return g
 
 
 def prepare_observations(
@@ -903,8 +888,12 @@ def omega_scale(palm: Tensor, alpha: Tensor, tw: TermWeights) -> Tensor:
 
 def pair_overlap(ci: Tensor, si: Tensor, cj: Tensor, sj: Tensor) -> Tensor:
     """Normalised Gaussian overlap (module docstring): centres ``(..., 3)``, sigmas ``(...)`` -> ``(...)`` in [0, 1]."""
+    return _overlap_of_distance(((ci - cj) ** 2).sum(-1), si, sj)
+
+
+def _overlap_of_distance(d2: Tensor, si: Tensor, sj: Tensor) -> Tensor:
+    """:func:`pair_overlap` from the squared centre distance ``d2``."""
     s2 = si * si + sj * sj
-    d2 = ((ci - cj) ** 2).sum(-1)
     return (2.0 * si * sj / s2) ** 1.5 * torch.exp(-d2 / (2.0 * s2))
 
 
@@ -937,9 +926,7 @@ def select_overlap_pairs(centres: Tensor, sigmas: Tensor, candidates: Tensor, k:
     n = c.shape[1]
     flat = cand[:, 0] * n + cand[:, 1]
     d2 = torch.cdist(c, c, compute_mode="donot_use_mm_for_euclid_dist").reshape(b, -1)[:, flat] ** 2
-    s2 = (s[:, :, None] ** 2 + s[:, None] ** 2).reshape(b, -1)[:, flat]
-    prod = (s[:, :, None] * s[:, None]).reshape(b, -1)[:, flat]
-    o = (2.0 * prod / s2) ** 1.5 * torch.exp(-d2 / (2.0 * s2))  # pair_overlap of every candidate (B, Nc)
+    o = _overlap_of_distance(d2, s[:, cand[:, 0]], s[:, cand[:, 1]])  # every candidate (B, Nc)
     k = min(k, int(cand.shape[0]))
     val, top = o.topk(k, dim=1)
     return cand[top], val > 1e-8

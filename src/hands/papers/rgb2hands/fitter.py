@@ -707,24 +707,9 @@ class Tracker:
 
     @property
     def radius_lipschitz(self) -> float:
-        """An upper bound of ``|r(beta') - r(beta)| / |beta' - beta|`` over every sphere (metres per unit):
-        ``0.95 max_{s,u} |D c_s - D p_u|_F``, the Frobenius norm of the difference of a sphere centre's and a
-        surface sample's shape directions bounds how fast their distance changes (a minimum of such distances
-        changes no faster than the fastest)."""
-        if getattr(self, "_lipschitz", None) is None:
-            from hands.models.two_hands import RADIUS_FACTOR
-
-            out = 0.0
-            for sph in self.model.spheres:
-                m = sph.model
-                sd = m.shapedirs.double()[..., :10]
-                pdir = torch.einsum("ut,utck->uck", sph.surface_bary.double(), sd[sph.surface_vertices]).flatten(1)
-                kdirs = torch.cat([m.J_regressor.double() @ sd.flatten(1), sd[m.fingertip_ids].flatten(1)])
-                cdir = sph.weights.double() @ kdirs[sph._kp_index]
-                fro2 = (cdir**2).sum(1)[:, None] + (pdir**2).sum(1)[None] - 2.0 * cdir @ pdir.T
-                out = max(out, RADIUS_FACTOR * float(fro2.clamp_min(0).sqrt().max()))
-            self._lipschitz = out
-        return self._lipschitz
+        """An upper bound of how fast any collision radius of either hand changes with the shape, metres per unit
+        ``|beta|`` (:attr:`BoneSpheres.radius_lipschitz <hands.models.two_hands.BoneSpheres.radius_lipschitz>`)."""
+        return max(sph.radius_lipschitz for sph in self.model.spheres)
 
     def solve_frame(
         self,
