@@ -125,6 +125,20 @@ def test_observations_match_the_truth(apart, tracker):
     for h in range(2):
         c, r = whole.psi_uv[0, h][whole.psi_valid[0, h]].long().T.numpy()
         assert (seg[r, c] == h + 1).all()
+    # matches of a vertex subset (the fitter's fit vertices): the same matches there, invalid elsewhere
+    sub = np.sort(np.random.default_rng(0).choice(obs.psi_valid.shape[-1], 150, replace=False))
+    part = E.prepare_observations(*[apart["arr"][k] for k in names], tracker.features, 0.09, dtype=DT, vertices=sub)
+    ref = E.prepare_observations(*[apart["arr"][k] for k in names], tracker.features, 0.09, dtype=DT)
+    for name in ("psi_uv", "psi_valid", "q_intra"):
+        a, b = getattr(part, name), getattr(ref, name)
+        assert torch.equal(a[:, :, sub], b[:, :, sub]), name
+        rest = np.setdiff1d(np.arange(a.shape[2]), sub)
+        assert not a[:, :, rest].any(), name
+    assert part.psi_valid[:, :, sub].sum() > 100
+    for name in ("sdf", "key_uv", "key_valid", "d_hand", "q_inter", "seg"):
+        assert torch.equal(getattr(part, name), getattr(ref, name)), name
+    with pytest.raises(ValueError, match="vertices must index"):
+        E.prepare_observations(*[apart["arr"][k] for k in names], tracker.features, 0.09, vertices=[0, 9999])
     # the silhouette field is signed and 0 on the other hand's pixels (Fig. 5.3)
     sdf = obs.sdf[0].numpy()
     assert (sdf[0][seg == 2] == 0).all() and (sdf[1][seg == 1] == 0).all()

@@ -51,6 +51,11 @@ class HandOutput:
     full_pose: torch.Tensor | None = None
 
 
+def _reprepare_lbs(module: HandModel, _incompatible) -> None:
+    """Load-state-dict post hook: rebuild the LBS layouts (a module-level function, so the model pickles)."""
+    module._prepare_lbs()
+
+
 def _batch_size(*tensors: torch.Tensor | None) -> int:
     sizes = {t.shape[0] for t in tensors if t is not None}
     if len(sizes) > 1:
@@ -106,7 +111,7 @@ class HandModel(nn.Module):
         self._parents_tuple = tuple(int(p) for p in data.parents)
         self._prepare_lbs()
         # loading a state dict replaces the model arrays: derive the hot path's layouts from them again
-        self.register_load_state_dict_post_hook(lambda module, _incompatible: module._prepare_lbs())
+        self.register_load_state_dict_post_hook(_reprepare_lbs)
         kp_idx = [j if j >= 0 else 16 + TIP_KP21.index(k) for k, j in enumerate(KP21_FROM_MANO16)]
         self.register_buffer("_kp_index", torch.tensor(kp_idx, dtype=torch.long), persistent=False)
 

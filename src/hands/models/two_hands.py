@@ -200,16 +200,79 @@ class BoneSpheres(nn.Module):
         """``(B, K')`` betas -> ``(B, S, 3)`` sphere centres in the rest pose (model frame, metres)."""
         return torch.einsum("sk,bkc->bsc", self.weights, self.rest_keypoints(betas))
 
+    # |beta| bounds of the candidate sets of radii() (beyond the last one: every surface sample)
+    RADIUS_LEVELS = (0.5, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0)
+
     def radii(self, betas: Tensor) -> Tensor:
         """``(B, K')`` betas -> ``(B, S)`` radii in metres (0.95 x distance to the shaped rest surface).
 
-        The surface samples are linear in ``betas`` (``p = p_0 + P betas``, the barycentric mix of the shaped
-        template made once), so shaping them is one matmul instead of a gather of ``3 U`` template vertices."""
-        p0, pdirs = self._surface_basis()
+        Exact, without the distance from every sphere to every one of the ``U`` (~7k) surface samples: a sphere
+        centre and a sample are both linear in ``betas``, ``c_s - p_u = e_su + E_su beta``, so their distance is
+        within ``|E_su|_F |beta|`` of its mean-shape value ``d_su``. For ``|beta| <= b`` the nearest sample of
+        sphere ``s`` is therefore among the ``u`` with ``d_su - |E_su|_F b <= min_u' (d_su' + |E_su'|_F b)``
+        (a few hundred for ``b <= 3``); :meth:`_radius_candidates` keeps those per level of
+        :attr:`RADIUS_LEVELS` (each row uses the smallest level above its ``|beta|``), and the distances of those
+        pairs are one ``(B, K) @ (K, 3 S C)`` product per level. Above the last level every sample is used."""
         k = betas.shape[1]
-        pts = (p0 + betas.to(p0) @ pdirs[:k]).reshape(betas.shape[0], -1, 3)  # (B, U, 3) surface
-        c = self.rest_centers(betas)
-        return RADIUS_FACTOR * torch.cdist(c, pts).amin(dim=2)
+        norms = betas.detach().norm(dim=1).tolist() if k else [0.0] * betas.shape[0]
+        levels = [next((b for b in self.RADIUS_LEVELS if n <= b), None) for n in norms]
+        if len(set(levels)) > 1:  # rows of different levels: each group with its own candidates
+            out = betas.new_empty(betas.shape[0], self.n_spheres, dtype=self.model.v_template.dtype)
+            for lv in set(levels):
+                rows = torch.tensor([i for i, x in enumerate(levels) if x == lv], device=betas.device)
+                out = out.index_copy(0, rows, self.radii(betas.index_select(0, rows)))
+            return out
+        level = levels[0] if levels else self.RADIUS_LEVELS[0]
+        if level is None:  # far from the mean shape: every sample (p = p_0 + P beta, one matmul)
+            p0, pdirs = self._surface_basis()
+            pts = (p0 + betas.to(p0) @ pdirs[:k]).reshape(betas.shape[0], -1, 3)  # (B, U, 3) surface
+            c = self.rest_centers(betas)
+            return RADIUS_FACTOR * torch.cdist(c, pts, compute_mode="donot_use_mm_for_euclid_dist").amin(dim=2)
+        e0, e = self._radius_candidates(level)  # (S, C, 3), (K, S, C, 3)
+        s_, c_ = e0.shape[:2]
+        diff = torch.addmm(e0.reshape(1, -1), betas.to(e0), e[:k].reshape(k, -1)).reshape(-1, s_, c_, 3)
+        return RADIUS_FACTOR * diff.square().sum(-1).amin(-1).sqrt()
+
+    def _radius_candidates(self, level: float) -> tuple[Tensor, Tensor]:
+        """For ``|beta| <= level``: ``e (S, C, 3)`` and ``E (K, S, C, 3)`` of ``c_s - p_u = e + E beta`` over
+        each sphere's candidate samples (padded with its first candidate, which leaves the minimum unchanged).
+        Made once per level in float64, cached in the model's dtype and device."""
+        m = self.model
+        key = (m.v_template.dtype, m.v_template.device, level)
+        cache = self.__dict__.setdefault("_radius_cache", {})
+        if key not in cache:
+            with torch.no_grad():
+                p0, pd = (t.double() for t in self._surface_basis())
+                k = pd.shape[0]
+                pts0, pdir = p0.reshape(-1, 3), pd.reshape(k, -1, 3)  # (U, 3), (K, U, 3)
+                sd = m.shapedirs.double()
+                kdirs = torch.cat([m.J_regressor.double() @ sd.flatten(1), sd[m.fingertip_ids].flatten(1)])
+                cdir = (self.weights.double() @ kdirs[self._kp_index]).reshape(-1, 3, k).permute(2, 0, 1)  # (K,S,3)
+                c0 = self.rest_centers(torch.zeros(1, k, dtype=m.v_template.dtype, device=m.v_template.device))
+                c0 = c0[0].double()
+                e0 = c0[:, None] - pts0[None]  # (S, U, 3)
+                d0 = e0.norm(dim=-1)
+                lip2 = torch.zeros_like(d0)
+                for kk in range(k):  # |E_su|_F^2 accumulated per coefficient and axis ((S, U) at a time)
+                    for ax in range(3):
+                        lip2 += (cdir[kk, :, ax, None] - pdir[kk, None, :, ax]) ** 2
+                lip = lip2.sqrt()  # (S, U)
+                upper = (d0 + lip * level).amin(dim=1, keepdim=True)
+                cand = d0 - lip * level <= upper + 1e-6  # + 1 um for rounding
+                n_c = int(cand.sum(1).max())
+                idx = torch.stack(
+                    [
+                        torch.cat([row.nonzero()[:, 0], row.nonzero()[:1, 0].repeat(n_c - int(row.sum()))])
+                        for row in cand
+                    ]
+                )  # (S, C)
+                s_idx = torch.arange(idx.shape[0])[:, None]
+                ee = (cdir[:, :, None] - pdir[:, idx.reshape(-1)].reshape(k, *idx.shape, 3)) if k else None
+                cache[key] = (
+                    e0[s_idx, idx].to(m.v_template).contiguous(),
+                    ee.to(m.v_template).contiguous(),
+                )
+        return cache[key]
 
     @property
     def radius_lipschitz(self) -> float:

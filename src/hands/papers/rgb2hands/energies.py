@@ -677,6 +677,7 @@ def prepare_observations(
     key_subpixel: bool = True,
     dtype: torch.dtype = torch.float32,
     psi_subpixel: bool = True,
+    vertices: np.ndarray | None = None,
 ) -> Observations:
     """Preprocess network outputs of ``N`` frames (module docstring; thesis 5.4.1).
 
@@ -693,9 +694,12 @@ def prepare_observations(
         dtype: float dtype of the returned tensors.
         psi_subpixel: refine each match ``psi(x)`` within +-1 px by one Gauss-Newton step on the linearised dense
             map (module docstring).
+        vertices: indices of the vertices whose matches ``psi`` (and ``q_intra``) are computed — the fitter's fit
+            vertices, the only ones its terms read; the others are left invalid (``psi_valid`` False, 0). ``None``:
+            every vertex. The matches of the computed vertices are the same either way.
 
     Returns:
-        :class:`Observations`.
+        :class:`Observations` (``psi_*`` and ``q_intra`` over all ``V`` vertices).
     """
     w_ = weights or TermWeights()
     seg_prob = np.asarray(seg_prob)
@@ -710,8 +714,13 @@ def prepare_observations(
     ):
         if np.shape(a) != shp:
             raise ValueError(f"prepare_observations: {name} must be {shp}, got {np.shape(a)}")
-    feats = torch.as_tensor(np.asarray(features, dtype=np.float32))
-    nv = feats.shape[0]
+    features = np.asarray(features)
+    nv = features.shape[0]
+    sub = np.arange(nv) if vertices is None else np.asarray(vertices, dtype=np.int64).reshape(-1)
+    if sub.size and (sub.min() < 0 or sub.max() >= nv):
+        raise ValueError(f"prepare_observations: vertices must index the {nv} features")
+    feats_np = np.asarray(features[sub], dtype=np.float64)
+    feats = torch.as_tensor(feats_np.astype(np.float32))
     alpha_n = np.broadcast_to(np.asarray(alpha, dtype=np.float64), (n,)).copy()
     if not (np.isfinite(alpha_n).all() and (alpha_n > 0).all()):
         raise ValueError(f"prepare_observations: alpha must be a positive length in metres, got {alpha!r}")
@@ -733,20 +742,20 @@ def prepare_observations(
             if rr.size == 0:
                 continue
             pix = dense_t[i][:, rr, cc].T  # (P, 3); sigma equal on both sides: drops out of the distance
-            dmin, arg = torch.cdist(feats, pix).min(dim=1)  # (V,)
+            dmin, arg = torch.cdist(feats, pix).min(dim=1)  # (V',) over the computed vertices
             ok = (dmin < w_.t_c).numpy()
             a = arg.numpy()
             uv_i = np.stack([cc[a], rr[a]], 1).astype(np.float64)
             if psi_subpixel:
                 dn = np.asarray(dense[i], dtype=np.float64)
-                g = _dense_gradients_at(dn, mask, rr[a], cc[a])  # (V, 3, 2)
-                res = dn[:, rr[a], cc[a]].T - np.asarray(features, dtype=np.float64)  # (V, 3)
+                g = _dense_gradients_at(dn, mask, rr[a], cc[a])  # (V', 3, 2)
+                res = dn[:, rr[a], cc[a]].T - feats_np  # (V', 3)
                 gtg = np.einsum("vci,vcj->vij", g, g) + 1e-6 * np.eye(2)
                 step = -np.linalg.solve(gtg, np.einsum("vci,vc->vi", g, res)[..., None])[..., 0]
                 uv_i = uv_i + np.clip(step, -1.0, 1.0)
-            psi_uv[i, hnd] = np.where(ok[:, None], uv_i, 0.0)
-            psi_valid[i, hnd] = ok
-            q_intra[i, hnd] = np.where(ok, alpha_n[i] * intra[i, rr[a], cc[a]], 0.0)
+            psi_uv[i, hnd, sub] = np.where(ok[:, None], uv_i, 0.0)
+            psi_valid[i, hnd, sub] = ok
+            q_intra[i, hnd, sub] = np.where(ok, alpha_n[i] * intra[i, rr[a], cc[a]], 0.0)
             d_hand[i, hnd] = np.median(inter[i, rr, cc])
         dl, dr = d_hand[i]
         if np.isfinite(dl) and np.isfinite(dr) and dl * dr < 0:

@@ -963,7 +963,14 @@ def track_sequences(
         arrs = _arrays(no)
         obs_all.append(
             prepare_observations(
-                *arrs, tr.features, tr.alpha, cfg.weights, cfg.key_subpixel, dtype=dt, psi_subpixel=cfg.psi_subpixel
+                *arrs,
+                tr.features,
+                tr.alpha,
+                cfg.weights,
+                cfg.key_subpixel,
+                dtype=dt,
+                psi_subpixel=cfg.psi_subpixel,
+                vertices=tr.vidx,
             )
         )
     lengths = [len(o) for o in obs_all]
