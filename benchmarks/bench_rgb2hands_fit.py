@@ -7,10 +7,14 @@ Data: ``--sequences`` TZIONAS-like motions (seeds 0..S-1) of ``--frames`` frames
 from the truth (``observation_arrays_from_truth``) at ``--px`` pixels; every sequence starts from its true first
 frame (``init``), so the timing is the tracking loop (the first-frame rotation search is timed once, separately).
 
-Timed per variant (threads x dtype x Jacobian), wall clock of the whole call (observation preprocessing, boundary
-renders, LM, recovery) divided by the frames: ``sequential`` = ``track_sequence`` per sequence (B = 1), ``batched``
-= ``track_sequences`` over all sequences (B = S). The aligned 3-D error (Procrustes without rotation) is printed so a
-fast but wrong variant shows.
+Timed per variant (threads x dtype x Jacobian), the whole call (observation preprocessing, boundary renders, LM,
+recovery) divided by the frames, the minimum of ``--repeats`` runs after a warm-up on every sequence (compiled
+kernels, radius candidate sets): ``sequential`` = ``track_sequence`` per sequence (B = 1: the latency of one
+tracked stream), ``batch S`` = ``track_sequences`` over all sequences (B = S: throughput). ``N procs`` rows:
+:class:`~hands.papers.rgb2hands.parallel.TrackerPool` with ``--workers`` processes of one thread each, the
+sequences split between them (each worker one batch); there the parent only waits, so its wall time per frame is
+the figure (process start-up excluded, printed). The aligned 3-D error (Procrustes without rotation) is printed so
+a fast but wrong variant shows.
 
 Baseline: on ``--scipy-frames`` frames (frame 1 of sequences 0.., started from our fit of frame 0), ONE segment of
 the frame's energy (the boundary/overlap selections fixed at the start, ``boundary_updates = 1``), the same residual
@@ -20,10 +24,12 @@ differences, as the fitter's ``"central64-sparse"`` does in float64) vs
 evaluation whose energy is <= ours (a lower bound of what scipy needs to match us).
 
 Times are process CPU time (the machine may be shared; the load average is printed), wall time next to it; with 2
-threads the CPU time counts both.
+threads the CPU time counts both. The target column judges the CPU time of the single-process rows and the wall
+time of the ``N procs`` rows.
 
 Run: ``python benchmarks/bench_rgb2hands_fit.py [--px 64] [--sequences 4] [--frames 6] [--threads 1 2]
-[--dtype float32 float64] [--jacobian central64-sparse forward-sparse] [--scipy-frames 2]``
+[--dtype float32 float64] [--jacobian central64-sparse forward-sparse] [--scipy-frames 2] [--workers 2]
+[--repeats 3]``
 """
 
 from __future__ import annotations
@@ -101,6 +107,8 @@ def main() -> None:
     ap.add_argument("--dtype", nargs="+", default=["float32", "float64"])
     ap.add_argument("--jacobian", nargs="+", default=["analytic", "forward-sparse"])
     ap.add_argument("--scipy-frames", type=int, default=2)
+    ap.add_argument("--workers", type=int, nargs="*", default=[2], help="TrackerPool rows (processes)")
+    ap.add_argument("--repeats", type=int, default=3, help="timed runs per row (the minimum is printed)")
     ap.add_argument(
         "--scipy-jacobian", default="analytic", help="our Jacobian in the scipy comparison (analytic or coloured)"
     )
@@ -120,30 +128,64 @@ def main() -> None:
     )
     print(head + " | target 20 ms\n" + "-" * (len(head) + 15))
     best = {}
+
+    def report(n_thr, dt, jac, mode, cpu, wall, err, en, judge):
+        best[n_thr, dt, jac, mode] = judge
+        print(
+            f"{n_thr:>7} | {dt:>7} | {jac:>16} | {mode:>10} | {cpu:>9.1f} | {wall:>10.1f} | {err:>10.1f} | "
+            f"{en:>8.4f} | {'met' if judge <= 20 else 'missed'}"
+        )
+
+    def timed(run):
+        """min over --repeats of (cpu, wall) ms per frame, and the last result"""
+        cpu = wall = float("inf")
+        for _ in range(args.repeats):
+            t0, c0 = time.perf_counter(), time.process_time()
+            res = run()
+            cpu = min(cpu, 1e3 * (time.process_time() - c0) / n_total)
+            wall = min(wall, 1e3 * (time.perf_counter() - t0) / n_total)
+        return cpu, wall, res
+
+    inits = [i for _, i, _ in seqs]
+    outs = [a for a, _, _ in seqs]
     for n_thr in args.threads:
         torch.set_num_threads(n_thr)
         for dt in args.dtype:
             for jac in args.jacobian:
                 cfg = F.FitterConfig(dtype=dt, jacobian=jac)
                 tracker = F.Tracker(model, cfg)
-                F.track_sequences([seqs[0][0]], cam.K, cfg, model, inits=[seqs[0][1]], tracker=tracker)  # warm-up
-                t0, c0 = time.perf_counter(), time.process_time()
-                res = [F.track_sequences([a], cam.K, cfg, model, inits=[i], tracker=tracker)[0] for a, i, _ in seqs]
-                seq = (1e3 * (time.process_time() - c0) / n_total, 1e3 * (time.perf_counter() - t0) / n_total)
-                err_seq, e_seq = aligned_error_mm(res, seqs), float(np.mean([r.energy.mean() for r in res]))
-                t0, c0 = time.perf_counter(), time.process_time()
-                res = F.track_sequences(
-                    [a for a, _, _ in seqs], cam.K, cfg, model, inits=[i for _, i, _ in seqs], tracker=tracker
+                F.track_sequences(outs, cam.K, cfg, model, inits=inits, tracker=tracker)  # warm-up (compiles, caches)
+                cpu, wall, res = timed(
+                    lambda cfg=cfg, tracker=tracker: [
+                        F.track_sequences([a], cam.K, cfg, model, inits=[i], tracker=tracker)[0]
+                        for a, i in zip(outs, inits, strict=True)
+                    ]
                 )
-                bat = (1e3 * (time.process_time() - c0) / n_total, 1e3 * (time.perf_counter() - t0) / n_total)
-                err_bat, e_bat = aligned_error_mm(res, seqs), float(np.mean([r.energy.mean() for r in res]))
-                rows = (("sequential", seq, err_seq, e_seq), (f"batch {args.sequences}", bat, err_bat, e_bat))
-                for mode, (cpu, wall), err, en in rows:
-                    best[n_thr, dt, jac, mode] = cpu
-                    print(
-                        f"{n_thr:>7} | {dt:>7} | {jac:>16} | {mode:>10} | {cpu:>9.1f} | {wall:>10.1f} | {err:>10.1f} | "
-                        f"{en:>8.4f} | {'met' if cpu <= 20 else 'missed'}"
+                en = float(np.mean([r.energy.mean() for r in res]))
+                report(n_thr, dt, jac, "sequential", cpu, wall, aligned_error_mm(res, seqs), en, cpu)
+                cpu, wall, res = timed(
+                    lambda cfg=cfg, tracker=tracker: F.track_sequences(
+                        outs, cam.K, cfg, model, inits=inits, tracker=tracker
                     )
+                )
+                en = float(np.mean([r.energy.mean() for r in res]))
+                report(n_thr, dt, jac, f"batch {args.sequences}", cpu, wall, aligned_error_mm(res, seqs), en, cpu)
+    # worker processes, one thread each, the sequences split between them (hands.papers.rgb2hands.parallel);
+    # the parent only waits: its CPU time is not the work, so the wall time per frame is the figure
+    for n_work in args.workers:
+        from hands.papers.rgb2hands.parallel import TrackerPool
+
+        cfg = F.FitterConfig(dtype=args.dtype[0])
+        t0 = time.perf_counter()
+        with TrackerPool(model, cfg, workers=n_work) as pool:
+            pool.track(outs, cam.K, inits=inits)  # start-up and warm-up
+            start_s = time.perf_counter() - t0
+            cpu, wall, res = timed(lambda pool=pool: pool.track(outs, cam.K, inits=inits))
+        en = float(np.mean([r.energy.mean() for r in res]))
+        report(
+            f"{n_work}x1", cfg.dtype, cfg.jacobian, f"{n_work} procs", cpu, wall, aligned_error_mm(res, seqs), en, wall
+        )
+        print(f"        ({n_work} worker processes: start-up + first call {start_s:.1f} s, not in the figure)")
     torch.set_num_threads(args.threads[0])
     cfg = F.FitterConfig()
     tracker = F.Tracker(model, cfg)

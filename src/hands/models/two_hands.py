@@ -234,11 +234,12 @@ class BoneSpheres(nn.Module):
         return RADIUS_FACTOR * diff.square().sum(-1).amin(-1).sqrt()
 
     def _radius_candidates(self, level: float) -> tuple[Tensor, Tensor]:
-        """For ``|beta| <= level``: ``e (S, C, 3)`` and ``E (K, S, C, 3)`` of ``c_s - p_u = e + E beta`` over
-        each sphere's candidate samples (padded with its first candidate, which leaves the minimum unchanged).
-        Made once per level in float64, cached in the model's dtype and device."""
+        """For ``|beta| <= level`` (one of :attr:`RADIUS_LEVELS`): ``e (S, C, 3)`` and ``E (K, S, C, 3)`` of
+        ``c_s - p_u = e + E beta`` over each sphere's candidate samples (padded with its first candidate, which
+        leaves the minimum unchanged). Every level is made at the first call, in float64 (one pass over the
+        ``S x U`` pairs), and cached in the model's dtype and device."""
         m = self.model
-        key = (m.v_template.dtype, m.v_template.device, level)
+        key = (m.v_template.dtype, m.v_template.device)
         cache = self.__dict__.setdefault("_radius_cache", {})
         if key not in cache:
             with torch.no_grad():
@@ -257,22 +258,22 @@ class BoneSpheres(nn.Module):
                     for ax in range(3):
                         lip2 += (cdir[kk, :, ax, None] - pdir[kk, None, :, ax]) ** 2
                 lip = lip2.sqrt()  # (S, U)
-                upper = (d0 + lip * level).amin(dim=1, keepdim=True)
-                cand = d0 - lip * level <= upper + 1e-6  # + 1 um for rounding
-                n_c = int(cand.sum(1).max())
-                idx = torch.stack(
-                    [
-                        torch.cat([row.nonzero()[:, 0], row.nonzero()[:1, 0].repeat(n_c - int(row.sum()))])
-                        for row in cand
-                    ]
-                )  # (S, C)
-                s_idx = torch.arange(idx.shape[0])[:, None]
-                ee = (cdir[:, :, None] - pdir[:, idx.reshape(-1)].reshape(k, *idx.shape, 3)) if k else None
-                cache[key] = (
-                    e0[s_idx, idx].to(m.v_template).contiguous(),
-                    ee.to(m.v_template).contiguous(),
-                )
-        return cache[key]
+                s_idx = torch.arange(d0.shape[0])[:, None]
+                levels = {}
+                for lv in self.RADIUS_LEVELS:
+                    upper = (d0 + lip * lv).amin(dim=1, keepdim=True)
+                    cand = d0 - lip * lv <= upper + 1e-6  # + 1 um for rounding
+                    n_c = int(cand.sum(1).max())
+                    idx = torch.stack(
+                        [
+                            torch.cat([row.nonzero()[:, 0], row.nonzero()[:1, 0].repeat(n_c - int(row.sum()))])
+                            for row in cand
+                        ]
+                    )  # (S, C)
+                    ee = cdir[:, :, None] - pdir[:, idx.reshape(-1)].reshape(k, *idx.shape, 3)
+                    levels[lv] = (e0[s_idx, idx].to(m.v_template).contiguous(), ee.to(m.v_template).contiguous())
+                cache[key] = levels
+        return cache[key][level]
 
     @property
     def radius_lipschitz(self) -> float:
