@@ -366,7 +366,7 @@ def test_training_lowers_the_loss_and_checkpoints_round_trip(frames, tmp_path):
 
 def test_bad_checkpoint_is_one_line_naming_the_file(tmp_path):
     missing = tmp_path / "none.pt"
-    with pytest.raises(HandsError, match="none.pt: network checkpoint not found"):
+    with pytest.raises(HandsError, match="none.pt: rgb2hands network checkpoint not found"):
         load_predictor(missing)
     junk = tmp_path / "junk.pt"
     junk.write_bytes(b"not a checkpoint at all")

@@ -33,7 +33,6 @@ losses and their units: :mod:`hands.papers.handflow.losses`. Logged: ``train/l_<
 from __future__ import annotations
 
 import copy
-import os
 from pathlib import Path
 from typing import Any
 
@@ -42,7 +41,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from hands.errors import HandsError
+from hands.harness.checkpoints import read_checkpoint, write_checkpoint
 from hands.papers.handflow.frames import Annotations, HandFlowFrames
 from hands.papers.handflow.losses import loss_terms, resolve_loss_config, total_loss
 from hands.papers.handflow.network import HandFlowNet, ImageEncoder
@@ -445,14 +444,7 @@ class Predictor:
 
     def save(self, path: str | Path) -> Path:
         """Write a torch checkpoint (format tag, ``model`` config, ``image_px``, state dict), atomically."""
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.name + f".tmp{os.getpid()}")
-        state = {k: v.detach().cpu() for k, v in self.net.state_dict().items()}
-        blob = {"format": CHECKPOINT_FORMAT, "model": self.model_config, "image_px": self.image_px, "state_dict": state}
-        torch.save(blob, tmp)
-        os.replace(tmp, path)
-        return path
+        return write_checkpoint(path, CHECKPOINT_FORMAT, self.model_config, self.net, image_px=self.image_px)
 
 
 def load_predictor(path: str | Path, batch_size: int = 64) -> Predictor:
@@ -461,21 +453,14 @@ def load_predictor(path: str | Path, batch_size: int = 64) -> Predictor:
     Raises:
         HandsError: a missing, unreadable or malformed checkpoint (one line naming the file).
     """
-    path = Path(path)
-    if not path.is_file():
-        raise HandsError(f"{path}: handflow network checkpoint not found")
-    try:
-        ckpt = torch.load(path, map_location="cpu", weights_only=True)
-        if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT:
-            raise ValueError(f"not a {CHECKPOINT_FORMAT} checkpoint")
+
+    def build(ckpt: dict) -> Predictor:
         model_config = resolve_config({"model": ckpt["model"]})["model"]
         net = build_net(model_config)
         net.load_state_dict(ckpt["state_dict"], strict=True)
-        image_px = int(ckpt["image_px"])
-    except Exception as e:  # noqa: BLE001 - any failure to read it is the same user error
-        why = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
-        raise HandsError(f"{path}: not a readable handflow network checkpoint ({why[:200]})") from None
-    return Predictor(net, model_config, image_px, batch_size)
+        return Predictor(net, model_config, int(ckpt["image_px"]), batch_size)
+
+    return read_checkpoint(path, CHECKPOINT_FORMAT, "handflow network", build)
 
 
 def train_handflow(

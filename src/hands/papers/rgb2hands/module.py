@@ -40,7 +40,6 @@ squared error over the hand pixels with ``label_mask``. Logged as ``train/l_<ter
 from __future__ import annotations
 
 import copy
-import os
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
@@ -50,7 +49,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from hands.errors import HandsError
+from hands.harness.checkpoints import read_checkpoint, write_checkpoint
 from hands.papers.rgb2hands.config import MODEL as _CONFIG_MODEL
 from hands.papers.rgb2hands.config import TRAIN as _CONFIG_TRAIN
 from hands.papers.rgb2hands.frames import TwoHandFrames
@@ -338,14 +337,7 @@ class Predictor:
 
     def save(self, path: str | Path) -> Path:
         """Write a torch checkpoint (format tag, ``model`` config, state dict), atomically; returns the path."""
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.name + f".tmp{os.getpid()}")
-        state = {k: v.detach().cpu() for k, v in self.net.state_dict().items()}
-        blob = {"format": CHECKPOINT_FORMAT, "model": self.model_config, "state_dict": state, "image_px": self.image_px}
-        torch.save(blob, tmp)
-        os.replace(tmp, path)
-        return path
+        return write_checkpoint(path, CHECKPOINT_FORMAT, self.model_config, self.net, image_px=self.image_px)
 
 
 def load_predictor(path: str | Path, batch_size: int = 16) -> Predictor:
@@ -354,20 +346,14 @@ def load_predictor(path: str | Path, batch_size: int = 16) -> Predictor:
     Raises:
         HandsError: a missing, unreadable or malformed checkpoint (one line naming the file).
     """
-    path = Path(path)
-    if not path.is_file():
-        raise HandsError(f"{path}: network checkpoint not found")
-    try:
-        ckpt = torch.load(path, map_location="cpu", weights_only=True)
-        if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT:
-            raise ValueError(f"not a {CHECKPOINT_FORMAT} checkpoint")
+
+    def build(ckpt: dict) -> Predictor:
         model_config = resolve_config({"model": ckpt["model"]})["model"]
         net = RGB2HandsNet(int(model_config["width"]), bool(model_config["coords"]))
         net.load_state_dict(ckpt["state_dict"], strict=True)
-    except Exception as e:  # noqa: BLE001 - any failure to read it is the same user error
-        why = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
-        raise HandsError(f"{path}: not a readable rgb2hands network checkpoint ({why[:200]})") from None
-    return Predictor(net, model_config, batch_size, ckpt.get("image_px"))
+        return Predictor(net, model_config, batch_size, ckpt.get("image_px"))
+
+    return read_checkpoint(path, CHECKPOINT_FORMAT, "rgb2hands network", build)
 
 
 def train_network(config: dict[str, Any], train_sets: dict[str, TwoHandFrames], trainer: Any) -> Predictor:
