@@ -156,34 +156,24 @@ class Look:
     forearm: bool = True
 
 
+_TEST_LOOK = Look(
+    tone=(0.15, 0.95),
+    ambient=(0.45, 0.6),
+    diffuse=(0.35, 0.55),
+    light_spread_deg=30.0,
+    light_tint=0.02,
+    cast=0.05,
+    noise=0.025,
+    blur=True,
+    background="indoor",
+    skin_blobs=(1, 2),
+    forearm=True,
+)
 LOOKS: dict[str, Look] = {
     "synthetic": Look(),
-    "test": Look(
-        tone=(0.15, 0.95),
-        ambient=(0.45, 0.6),
-        diffuse=(0.35, 0.55),
-        light_spread_deg=30.0,
-        light_tint=0.02,
-        cast=0.05,
-        noise=0.025,
-        blur=True,
-        background="indoor",
-        skin_blobs=(1, 2),
-        forearm=True,
-    ),
-    "lab": Look(
-        tone=(0.15, 0.95),
-        ambient=(0.45, 0.6),
-        diffuse=(0.35, 0.55),
-        light_spread_deg=30.0,
-        light_tint=0.02,
-        cast=0.05,
-        noise=0.025,
-        blur=True,
-        background="indoor",
-        skin_blobs=(0, 2),
-        forearm=False,
-    ),
+    "test": _TEST_LOOK,
+    # the test look without the forearm, fewer skin blobs
+    "lab": replace(_TEST_LOOK, skin_blobs=(0, 2), forearm=False),
 }
 
 
