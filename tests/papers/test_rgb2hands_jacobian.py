@@ -119,6 +119,32 @@ def test_bilinear_gradient_is_the_interpolants_derivative_and_zero_where_clamped
     assert bool(out.any()) and float(grad[..., 0][out].abs().max()) == 0.0
 
 
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_compiled_bilinear_lookup_equals_the_torch_one_bit_for_bit(dtype):
+    """Plain tensors take the compiled loop, tensors that record gradients the torch formulation: the same values
+    and gradients to the bit, at clamped points, on the last row/column, and NaN at non-finite points."""
+    from hands.papers.rgb2hands import _kernels
+
+    if not _kernels.AVAILABLE:
+        pytest.skip("numba not importable: only the torch path exists")
+    g = torch.Generator().manual_seed(2)
+    img = torch.randn(3, 2, 7, 9, generator=g, dtype=dtype)
+    uv = (torch.rand(3, 2, 50, 2, generator=g, dtype=torch.float64) * torch.tensor([12.0, 10.0]) - 1.5).to(dtype)
+    uv[0, 0, :6] = torch.tensor(
+        [[8.0, 6.0], [0.0, 0.0], [8.0, 0.0], [float("nan"), 1.0], [2.0, float("inf")], [-float("inf"), 3.0]]
+    ).to(dtype)
+    assert E._compiled_lookup_ok(img, uv) and not E._compiled_lookup_ok(img, uv.clone().requires_grad_(True))
+    for with_grad in (False, True):
+        fast = E.sample_bilinear(img, uv, with_grad=with_grad)
+        ref = E.sample_bilinear(img, uv.clone().requires_grad_(True), with_grad=with_grad)
+        fast, ref = (fast, ref) if with_grad else ((fast,), (ref,))
+        for a, b in zip(fast, ref, strict=True):
+            assert a.dtype == dtype and a.shape == b.shape
+            assert torch.equal(a.isnan(), b.isnan())
+            assert torch.equal(torch.nan_to_num(a, nan=7.0), torch.nan_to_num(b.detach(), nan=7.0))
+    assert bool(fast[0][0, 0, 3:6].isnan().all()) and not bool(fast[1].isnan().any())
+
+
 @pytest.mark.parametrize("variant", ["all", "no_dense", "no_prior", "first_frame"])
 def test_residual_jacobian_matches_forward_mode_for_every_term(model64, variant):
     cam = default_camera().resized(PX, PX)

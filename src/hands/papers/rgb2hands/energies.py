@@ -793,6 +793,24 @@ def prepare_observations(
 
 
 # ------------------------------------------------------------------------------------------ terms
+def _compiled_lookup_ok(img: Tensor, uv: Tensor) -> bool:
+    """Whether :func:`sample_bilinear` may use the compiled loop: numba present, CPU tensors of one float dtype
+    (float32/64) at least 2 x 2, no gradient to record and no ``torch.func`` transform active."""
+    from hands.papers.rgb2hands import _kernels
+
+    return (
+        _kernels.AVAILABLE
+        and img.device.type == "cpu"
+        and uv.device.type == "cpu"
+        and img.dtype == uv.dtype
+        and img.dtype in (torch.float32, torch.float64)
+        and img.shape[-1] >= 2
+        and img.shape[-2] >= 2
+        and not (torch.is_grad_enabled() and (img.requires_grad or uv.requires_grad))
+        and not torch._C._are_functorch_transforms_active()
+    )
+
+
 def sample_bilinear(img: Tensor, uv: Tensor, with_grad: bool = False) -> Tensor | tuple[Tensor, Tensor]:
     """Bilinear lookup: ``img (B, C, H, W)``, ``uv (B, C, N, 2)`` pixels -> ``(B, C, N)``; clamped to the image.
 
@@ -802,8 +820,22 @@ def sample_bilinear(img: Tensor, uv: Tensor, with_grad: bool = False) -> Tensor 
     so) instead of indexing with ``floor(NaN)``.
 
     With ``with_grad`` also the derivative ``(B, C, N, 2)`` (d/du, d/dv, per pixel) of the interpolant, as
-    autograd gives it: 0 along an axis where the point was clamped to the image."""
+    autograd gives it: 0 along an axis where the point was clamped to the image.
+
+    Without autograd or ``torch.func`` in play (plain CPU tensors, e.g. the analytic Jacobian's pass) the lookup is
+    one compiled loop (:func:`hands.papers.rgb2hands._kernels.bilinear`, the same operations in the same dtype)
+    instead of ~30 torch operations."""
     b, c, h, w = img.shape
+    if _compiled_lookup_ok(img, uv):
+        from hands.papers.rgb2hands import _kernels
+
+        im = np.ascontiguousarray(img.numpy())
+        pts = np.ascontiguousarray(uv.numpy())
+        consts = np.array([0, 1, w - 1, h - 1, w - 2, h - 2], dtype=im.dtype)
+        out = np.empty(pts.shape[:3], dtype=im.dtype)
+        grad = np.empty(pts.shape if with_grad else (0, 0, 0, 2), dtype=im.dtype)
+        _kernels.bilinear(im, pts, consts, out, grad, with_grad)
+        return (torch.from_numpy(out), torch.from_numpy(grad)) if with_grad else torch.from_numpy(out)
     bad = ~(torch.isfinite(uv[..., 0]) & torch.isfinite(uv[..., 1]))  # NaN / inf points: NaN out, never an index
     u = torch.where(bad, torch.zeros_like(uv[..., 0]), uv[..., 0]).clamp(0.0, w - 1.0)
     v = torch.where(bad, torch.zeros_like(uv[..., 1]), uv[..., 1]).clamp(0.0, h - 1.0)
