@@ -145,6 +145,19 @@ def test_compiled_bilinear_lookup_equals_the_torch_one_bit_for_bit(dtype):
     assert bool(fast[0][0, 0, 3:6].isnan().all()) and not bool(fast[1].isnan().any())
 
 
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_projection_with_number_intrinsics_equals_the_tensor_ones(dtype):
+    """A plain K is read as Python numbers once per call; a K that records gradients stays a tensor: the same
+    pixels and derivatives to the bit."""
+    k = torch.tensor([[123.456, 0.7, 31.9], [0.0, 121.1, 30.3], [0.0, 0.0, 1.0]], dtype=dtype)
+    p = torch.randn(3, 2, 50, 3, dtype=dtype, generator=torch.Generator().manual_seed(4)) * 0.05
+    p = p + torch.tensor([0.0, 0.0, 0.5], dtype=dtype)
+    k_req = k.clone().requires_grad_(True)
+    assert torch.equal(E.project_k(p, k), E.project_k(p, k_req).detach())
+    assert torch.equal(E.project_jacobian(p, k), E.project_jacobian(p, k_req).detach())
+    assert E.project_k(p, k).dtype == dtype
+
+
 @pytest.mark.parametrize("variant", ["all", "no_dense", "no_prior", "first_frame"])
 def test_residual_jacobian_matches_forward_mode_for_every_term(model64, variant):
     cam = default_camera().resized(PX, PX)

@@ -546,11 +546,22 @@ def _rotate(t: Tensor, p: Tensor) -> Tensor:
     return out + t[..., :3, 3] if t.shape[-1] > 3 else out
 
 
+def _intrinsics(K: Tensor) -> tuple:
+    """``(fx, s, cx, fy, cy)`` of ``K (3, 3)``: Python numbers for a plain tensor (one conversion instead of five
+    0-d tensor indexings per call; a number is cast to the points' dtype exactly as the 0-d tensor of that dtype
+    is), else the 0-d tensors (autograd or ``torch.func`` tracking ``K``)."""
+    if isinstance(K, Tensor) and not K.requires_grad and not torch._C._functorch.is_functorch_wrapped_tensor(K):
+        (fx, s, cx), (_, fy, cy), _ = K.tolist()
+        return fx, s, cx, fy, cy
+    return K[0, 0], K[0, 1], K[0, 2], K[1, 1], K[1, 2]
+
+
 def project_k(points: Tensor, K: Tensor) -> Tensor:
     """``(..., 3)`` metres -> ``(..., 2)`` pixels with ``K (3, 3)`` (no skew assumed beyond K[0, 1])."""
+    fx, s, cx, fy, cy = _intrinsics(K)
     z = points[..., 2]
-    u = K[0, 0] * points[..., 0] / z + K[0, 1] * points[..., 1] / z + K[0, 2]
-    v = K[1, 1] * points[..., 1] / z + K[1, 2]
+    u = fx * points[..., 0] / z + s * points[..., 1] / z + cx
+    v = fy * points[..., 1] / z + cy
     return torch.stack([u, v], -1)
 
 
@@ -558,7 +569,7 @@ def project_jacobian(points: Tensor, K: Tensor) -> Tensor:
     """``d project_k / d points``: ``(..., 3)`` metres -> ``(..., 2, 3)`` pixels per metre."""
     x, y, z = points.unbind(-1)
     iz = 1.0 / z
-    fx, s, fy = K[0, 0], K[0, 1], K[1, 1]
+    fx, s, _, fy, _ = _intrinsics(K)
     zero = torch.zeros_like(z)
     du = torch.stack([fx * iz, s * iz, -(fx * x + s * y) * iz * iz], -1)
     dv = torch.stack([zero, fy * iz, -fy * y * iz * iz], -1)
