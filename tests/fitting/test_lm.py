@@ -471,6 +471,18 @@ def test_block_jacobian_is_the_dense_jacobian_and_solves_like_it():
     with_residual.returns_residual = True
     c = solve(fn, x0, jacobian=with_residual, iterations=30, lookahead=True)
     torch.testing.assert_close(c.x, a.x, rtol=0, atol=1e-9)
-    assert c.n_residual_evals == 1  # every trial's residual came with its Jacobian
+    # every residual came with its Jacobian, the starting one too
+    assert c.n_residual_evals == 0 and c.n_jacobian_evals == int(c.iterations.max()) + 1
+    assert float(c.history_cost[0, 0]) == pytest.approx(0.5 * float((fn(x0) ** 2).sum(1)[0]), rel=1e-12)
+    d = solve(fn, x0, jacobian=with_residual, iterations=30, lookahead=False)  # residual_fn for every trial
+    torch.testing.assert_close(d.x, a.x, rtol=0, atol=1e-9)
+    assert d.n_residual_evals >= 2
+
+    def not_a_pair(xx):
+        return block(xx)
+
+    not_a_pair.returns_residual = True
+    with pytest.raises(ValueError, match=r"must return \(J, r\)"):
+        solve(fn, x0, jacobian=not_a_pair, iterations=2, lookahead=True)
     with pytest.raises(ValueError, match="BlockJacobian"):
         solve(fn, x0, jacobian=block, iterations=2, weights=torch.ones(25, dtype=torch.float64))

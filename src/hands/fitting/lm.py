@@ -77,7 +77,8 @@ class LMResult:
             or frozen problem repeats its cost; never increases).
         history_damping: ``(N + 1, B)`` ``lambda`` at the same moments.
         history_accepted: ``(N, B)`` bool, whether iteration ``k`` accepted problem ``b``'s step.
-        n_residual_evals: calls of ``residual_fn`` outside the Jacobians (batched calls).
+        n_residual_evals: calls of ``residual_fn`` outside the Jacobians (batched calls; 0 with a ``returns_residual``
+            Jacobian and ``lookahead``, whose first call also gives the starting residuals).
         n_jacobian_evals: batched Jacobian evaluations (with ``lookahead``, each also gives a trial's residuals).
     """
 
@@ -410,9 +411,17 @@ def solve(
     def raw(xx: Tensor) -> Tensor:
         return residual_fn(xx)
 
+    # a returns_residual Jacobian with lookahead gives the starting residuals too: one call at x0, not two
+    first = None
     with torch.no_grad():
-        r = _check_residual(raw(x), b, dt, "residual_fn")
-    n_res_evals += 1
+        if lookahead and callable(jacobian) and bool(getattr(jacobian, "returns_residual", False)) and weights is None:
+            first = jacobian(x)
+            if not isinstance(first, tuple) or len(first) != 2:
+                raise ValueError("lm.solve: a returns_residual jacobian must return (J, r)")
+            r = _check_residual(first[1], b, dt, "jacobian (its residual)")
+        else:
+            r = _check_residual(raw(x), b, dt, "residual_fn")
+            n_res_evals += 1
     n_r = r.shape[1]
     sqrt_w = None
     if weights is not None:
@@ -442,12 +451,13 @@ def solve(
     if mode_j == "auto":
         mode_j = "forward" if sparsity is not None or cols.numel() <= n_r else "reverse"
 
-    def jac_fn(xx: Tensor, with_residual: bool = False) -> Tensor | tuple[Tensor, Tensor]:
-        """Weighted ``(B, R, P)`` Jacobian at ``xx`` (and the weighted residual with ``with_residual``)."""
+    def jac_fn(xx: Tensor, with_residual: bool = False, given=None) -> Tensor | tuple[Tensor, Tensor]:
+        """Weighted ``(B, R, P)`` Jacobian at ``xx`` (and the weighted residual with ``with_residual``); ``given``:
+        the callable's result at ``xx`` if it was already called there."""
         rr = None
         if callable(mode_j):
             with torch.no_grad():
-                jj = mode_j(xx)
+                jj = mode_j(xx) if given is None else given
             if isinstance(jj, tuple):  # a callable with returns_residual: (J, r)
                 jj, rr = jj
                 rr = _check_residual(rr, b, dt, "jacobian (its residual)")
@@ -508,7 +518,8 @@ def solve(
             active = status == 0
             if need_jac:
                 if not use_lookahead or jac is None:
-                    jac = jac_fn(x)
+                    jac = jac_fn(x, given=first)
+                    first = None
                     n_jac += 1
                 a, g = _normal(jac, r)  # (B, P, P), (B, P)
                 if mode == "marquardt":
