@@ -178,6 +178,19 @@ def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """
     vertices = np.asarray(vertices, dtype=np.float64)
     faces = np.asarray(faces, dtype=np.int64)
+    from hands.render import _compiled
+
+    if _compiled.AVAILABLE and vertices.ndim == 2 and vertices.shape[1] == 3 and faces.ndim == 2:
+        if faces.size and (faces.min() < 0 or faces.max() >= len(vertices)):
+            raise IndexError(f"vertex_normals: face indices outside [0, {len(vertices)})")
+        out = np.empty_like(vertices)
+        _compiled.vertex_normals(np.ascontiguousarray(vertices), np.ascontiguousarray(faces), out)
+        return out
+    return _vertex_normals_numpy(vertices, faces)
+
+
+def _vertex_normals_numpy(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """:func:`vertex_normals` in numpy (float64 ``vertices``, int64 ``faces``): the reference of the compiled loop."""
     tri = vertices[faces]
     face_n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])  # length = 2 * area
     idx = faces.T.ravel()  # every face's three corners, corner-major

@@ -201,6 +201,23 @@ def rasterize(
     ray_norm = _ray_norms(k_bytes, int(width), int(height), bool(orthographic))
     parallel = area2 * _PARALLEL_EPS  # |det| threshold without the ray length |d| (per pixel below)
     c0, r0, ncol, nrow = _pixel_boxes(vertices, faces, K, width, height, orthographic, near, far)
+    from hands.render import _compiled
+
+    if _compiled.AVAILABLE:  # the pairs and the z-buffer in one compiled loop (the same values as below)
+        zbuf = np.full(n_pix, np.inf)
+        fbuf = np.full(n_pix, len(faces), dtype=np.int64)
+        b1, b2 = np.empty(n_pix), np.empty(n_pix)
+        near_lo = np.nextafter(near, -np.inf) if near else 0.0
+        _compiled.raster_hits(
+            coef, parallel, ray_norm, c0, r0, ncol, nrow, int(width), float(near_lo),
+            np.inf if far is None else float(far), _EDGE_EPS, zbuf, fbuf, b1, b2,
+        )  # fmt: skip
+        pixels = np.flatnonzero(fbuf < len(faces))
+        bary = np.empty((len(pixels), 3))
+        bary[:, 1] = b1[pixels]
+        bary[:, 2] = b2[pixels]
+        bary[:, 0] = 1.0 - bary[:, 1] - bary[:, 2]
+        return pixels, fbuf[pixels], zbuf[pixels], bary
     counts = ncol * nrow
 
     parts = []
