@@ -506,7 +506,6 @@ class Tracker:
         b, _, n_s = p.centres.shape[:3]
         n_p = dp.centres.shape[-1]
         c = p.centres.reshape(b, -1, 3)
-        dc = dp.centres.reshape(b, 2 * n_s, 3, n_p)  # each sphere's derivative w.r.t. its own hand
         sg = sig.reshape(b, -1)
         i, j = pairs[..., 0], pairs[..., 1]
         ci = torch.gather(c, 1, i[..., None].expand(-1, -1, 3))
@@ -514,8 +513,11 @@ class Tracker:
         si, sj = torch.gather(sg, 1, i), torch.gather(sg, 1, j)
         o = pair_overlap(ci, si, cj, sj)
         do = (-(tw.lambda_n**0.5) * mask.to(o.dtype) * o / (si * si + sj * sj))[..., None] * (ci - cj)  # (B, k, 3)
-        di = (do[..., None, :] @ torch.gather(dc, 1, i[..., None, None].expand(-1, -1, 3, n_p)))[..., 0, :]
-        dj = (do[..., None, :] @ torch.gather(dc, 1, j[..., None, None].expand(-1, -1, 3, n_p)))[..., 0, :]
+        # each sphere's derivative w.r.t. its own hand, read at the pairs' spheres only (dp.centres is a strided
+        # view: reshaping it to (B, 2 S, 3, 61) would copy all of it)
+        rows = torch.arange(b)[:, None]
+        di = (do[..., None, :] @ dp.centres[rows, i // n_s, i % n_s])[..., 0, :]  # (B, k, 61)
+        dj = (do[..., None, :] @ dp.centres[rows, j // n_s, j % n_s])[..., 0, :]
         out = di.new_zeros(b, i.shape[1], 2, n_p)  # d o / d c_i on c_i's hand, minus the same on c_j's
         out.scatter_add_(2, (i // n_s)[..., None, None].expand(-1, -1, 1, n_p), di[:, :, None])
         out.scatter_add_(2, (j // n_s)[..., None, None].expand(-1, -1, 1, n_p), -dj[:, :, None])
