@@ -3,12 +3,12 @@
 Run:  python benchmarks/bench_render.py [--frames 50] [--size 128 256]
 
 Prints ms per frame (wall-clock mean and min over the frames, and the mean CPU time of the process: the min and
-the CPU time are less affected by other load on the machine, which only delays the process) of
-the depth + face-id + barycentric + hand-label buffers from the z-buffer rasteriser (``backend="raster"``, the
-default), the Embree ray caster (the previous default), the older numpy rasteriser and trimesh's pure-python
-intersector, with the ratios against the rasteriser measured in the same run; then the torch interpolation /
-depth (forward + backward) for fixed visibility. Uses the built-in hand when its asset is present, else two
-icospheres of 1280 faces each (printed).
+the CPU time are less affected by other load on the machine, which only delays the process) of the depth +
+face-id + barycentric + hand-label buffers from the z-buffer rasteriser (``backend="raster"``, the default; also
+with its numpy loops instead of the compiled ones, "raster, numpy loops"), the Embree ray caster (the previous
+default), the older numpy rasteriser and trimesh's pure-python intersector, with the ratios against the
+rasteriser measured in the same run; then the torch interpolation / depth (forward + backward) for fixed
+visibility. Uses the built-in hand when its asset is present, else two icospheres of 1280 faces each (printed).
 """
 
 from __future__ import annotations
@@ -21,6 +21,7 @@ import torch
 import trimesh
 
 from hands.render import (
+    _compiled,
     available_backends,
     first_hit,
     interpolate,
@@ -53,6 +54,19 @@ def two_hands() -> tuple[str, list[tuple[np.ndarray, np.ndarray]], list[np.ndarr
     return what, meshes, colors
 
 
+def render(meshes, K: np.ndarray, s: int, backend: str):
+    """``render_buffers`` with ``backend``; ``"raster-numpy"``: the default rasteriser with its numpy loops instead of
+    the compiled ones (:mod:`hands.render._compiled`), the same buffers to the bit."""
+    if backend != "raster-numpy":
+        return render_buffers(meshes, K, s, s, backend=backend)
+    was = _compiled.AVAILABLE
+    _compiled.AVAILABLE = False
+    try:
+        return render_buffers(meshes, K, s, s, backend="raster")
+    finally:
+        _compiled.AVAILABLE = was
+
+
 def per_frame_ms(fn, frames: int) -> float:
     return frame_times_ms(fn, frames)[0]
 
@@ -82,10 +96,18 @@ def compare_buffers(meshes, K: np.ndarray, s: int, frames: int, baseline_frames:
         return [(v + [1e-4 * i, 0.0, 0.0], f) for v, f in meshes]
 
     def frame(backend: str):
-        return lambda i: render_buffers(moved(i), K, s, s, backend=backend)
+        return lambda i: render(moved(i), K, s, backend)
 
-    counts = {"raster": frames, "embree": frames, "numpy": max(1, frames // 5), "trimesh": baseline_frames}
-    counts = {b: n for b, n in counts.items() if b == "raster" or b in available_backends()}
+    counts = {
+        "raster": frames,
+        "raster-numpy": frames,
+        "embree": frames,
+        "numpy": max(1, frames // 5),
+        "trimesh": baseline_frames,
+    }
+    counts = {b: n for b, n in counts.items() if b.startswith("raster") or b in available_backends()}
+    if not _compiled.AVAILABLE:  # the default already is the numpy formulation
+        counts.pop("raster-numpy")
     # interleave the backends in rounds so that changing load on the machine hits all of them alike (a
     # backend with fewer frames than rounds runs in the first round only)
     times: dict[str, list[tuple[float, float, float]]] = {b: [] for b in counts}
@@ -101,9 +123,14 @@ def compare_buffers(meshes, K: np.ndarray, s: int, frames: int, baseline_frames:
     mean = {b: float(t[:, 0].mean()) for b, t in stats.items()}
     best = {b: float(t[:, 1].min()) for b, t in stats.items()}
     cpu = {b: float(t[:, 2].mean()) for b, t in stats.items()}
-    label = {"raster": "raster (default)", "embree": "embree (old default)", "numpy": "numpy rasteriser (old)"}
+    label = {
+        "raster": "raster (default)",
+        "raster-numpy": "raster, numpy loops",
+        "embree": "embree (old default)",
+        "numpy": "numpy rasteriser (old)",
+    }
     for b in times:
-        other = render_buffers(meshes, K, s, s, backend=b)
+        other = render(meshes, K, s, b)
         both = ref.mask & other.mask
         agree = (ref.face_id == other.face_id)[both].mean() if both.any() else 1.0
         ratio = (
