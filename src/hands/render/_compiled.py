@@ -9,18 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-try:  # pragma: no cover - exercised by whichever is installed
-    from numba import njit
-
-    AVAILABLE = True
-except Exception:  # noqa: BLE001 - any import failure means: use numpy
-    AVAILABLE = False
-
-    def njit(*args, **kwargs):  # type: ignore[no-redef]
-        def wrap(f):
-            return f
-
-        return wrap if not args or not callable(args[0]) else args[0]
+from hands._numba import AVAILABLE, njit  # noqa: F401 - AVAILABLE is read (and patched) as this module's attribute
 
 
 @njit(cache=True)
