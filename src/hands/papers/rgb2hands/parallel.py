@@ -5,9 +5,11 @@ threads barely help it (``benchmarks/bench_rgb2hands_fit.py``: 2 threads cut a b
 does scale is running independent sequences on independent cores: :class:`TrackerPool` keeps ``workers``
 processes (``spawn``, one torch thread each), gives each a copy of the model once, and splits every
 :meth:`TrackerPool.track` call's sequences between them (longest first, to the least-loaded worker); each worker
-tracks its share as one batch with :func:`~hands.papers.rgb2hands.fitter.track_sequences`. Results are exactly
-those of ``track_sequences`` on the same shares (each sequence's fit depends only on its own frames and on
-which sequences share its batch through nothing but the batch size: the LM steps are per problem).
+tracks its share as one batch with :func:`~hands.papers.rgb2hands.fitter.track_sequences`. The results are those
+of ``track_sequences`` on the same shares (tested), and those of one batch of all the sequences to float32
+rounding: the LM steps, damping and acceptance are per problem, so a sequence's fit does not depend on which
+sequences share its batch, except through the batch size's effect on the summation order of batched products
+(1e-7 m on the benchmark's 16 sequences).
 
 Example:
     >>> with TrackerPool(model, FitterConfig(), workers=2) as pool:  # doctest: +SKIP
