@@ -41,7 +41,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from hands.harness.checkpoints import read_checkpoint, write_checkpoint
+from hands.checkpoints import read_checkpoint, write_checkpoint
 from hands.papers.handflow.frames import Annotations, HandFlowFrames
 from hands.papers.handflow.losses import loss_terms, resolve_loss_config, total_loss
 from hands.papers.handflow.network import HandFlowNet, ImageEncoder

@@ -49,7 +49,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from hands.harness.checkpoints import read_checkpoint, write_checkpoint
+from hands.checkpoints import read_checkpoint, write_checkpoint
 from hands.papers.rgb2hands.config import MODEL as _CONFIG_MODEL
 from hands.papers.rgb2hands.config import TRAIN as _CONFIG_TRAIN
 from hands.papers.rgb2hands.frames import TwoHandFrames

@@ -1,4 +1,5 @@
-"""Network checkpoints of the papers: one torch file per trained network, written atomically, read safely.
+"""Network checkpoints of the papers: one torch file per trained network, written atomically, read safely (a
+shared layer: the papers import it; it imports no paper and not the harness).
 
 A checkpoint is a dict ``{"format": FORMAT, "model": model config, "state_dict": ..., **extra}`` saved with
 ``torch.save`` and read with ``torch.load(weights_only=True)`` (no code runs while reading). ``FORMAT`` names the
@@ -9,7 +10,6 @@ names the file.
 
 from __future__ import annotations
 
-import os
 from collections.abc import Callable
 from pathlib import Path
 from typing import TypeVar
@@ -17,6 +17,7 @@ from typing import TypeVar
 import torch
 
 from hands.errors import HandsError
+from hands.fileio import atomic_write
 
 T = TypeVar("T")
 
@@ -26,10 +27,9 @@ def write_checkpoint(path: str | Path, fmt: str, model_config: dict, net: torch.
     (a temporary file renamed into place, so an interrupted write leaves no partial checkpoint); returns the path."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
     state = {k: v.detach().cpu() for k, v in net.state_dict().items()}
-    torch.save({"format": fmt, "model": model_config, "state_dict": state, **extra}, tmp)
-    os.replace(tmp, path)
+    with atomic_write(path, "wb") as fh:
+        torch.save({"format": fmt, "model": model_config, "state_dict": state, **extra}, fh)
     return path
 
 

@@ -5,8 +5,8 @@ from __future__ import annotations
 import pytest
 import torch
 
+from hands.checkpoints import read_checkpoint, write_checkpoint
 from hands.errors import HandsError
-from hands.harness.checkpoints import read_checkpoint, write_checkpoint
 
 
 def _build(ckpt: dict) -> torch.nn.Linear:
