@@ -873,11 +873,14 @@ def recover(x: Tensor, t_r: float, pose_mean: Tensor | None = None) -> Tensor:
     return xh.reshape(x.shape[0], -1)
 
 
+# the network outputs the fitter reads, in the order of prepare_observations' arguments
+NET_FIELDS = ("seg_prob", "dense", "heat", "intra", "inter")
+
+
 def _arrays(net_out) -> tuple[np.ndarray, ...]:
-    names = ("seg_prob", "dense", "heat", "intra", "inter")
     if isinstance(net_out, dict):
-        return tuple(np.asarray(net_out[n]) for n in names)
-    return tuple(np.asarray(getattr(net_out, n)) for n in names)
+        return tuple(np.asarray(net_out[n]) for n in NET_FIELDS)
+    return tuple(np.asarray(getattr(net_out, n)) for n in NET_FIELDS)
 
 
 def _check_k(K) -> np.ndarray:
@@ -1068,7 +1071,7 @@ def track_frames_online(net_out, K, config: FitterConfig, model, progress=None) 
 
 
 def _take(net_out, index: np.ndarray) -> dict[str, np.ndarray]:
-    return dict(zip(("seg_prob", "dense", "heat", "intra", "inter"), (a[index] for a in _arrays(net_out)), strict=True))
+    return dict(zip(NET_FIELDS, (a[index] for a in _arrays(net_out)), strict=True))
 
 
 def track_batch(net_out, frames, config: FitterConfig, model, tracker: Tracker | None = None) -> FitResult:

@@ -25,9 +25,8 @@ from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
-from hands.papers.rgb2hands.fitter import FitResult, FitterConfig, _arrays
+from hands.papers.rgb2hands.fitter import NET_FIELDS, FitResult, FitterConfig, _arrays
 
-_NAMES = ("seg_prob", "dense", "heat", "intra", "inter")
 _STATE: dict = {}
 
 
@@ -100,7 +99,7 @@ class TrackerPool:
         cfg = config or self.config
         if inits is not None and len(inits) != len(net_outs):
             raise ValueError(f"TrackerPool.track: {len(inits)} inits for {len(net_outs)} sequences")
-        arrays = [dict(zip(_NAMES, _arrays(no), strict=True)) for no in net_outs]
+        arrays = [dict(zip(NET_FIELDS, _arrays(no), strict=True)) for no in net_outs]
         shares = split_sequences([len(a["seg_prob"]) for a in arrays], self.workers)
         k = np.asarray(K, dtype=np.float64)
         futures = [
