@@ -356,6 +356,7 @@ class Tracker:
         overlap: tuple[Tensor, Tensor, Tensor] | None = None,
         symmetric: bool = True,
         with_residual: bool = False,
+        backend: str = "auto",
     ):
         """``x (B, 122) ->`` the Jacobian of :meth:`residual_fn` (same arguments) in closed form, as a
         :class:`~hands.fitting.lm.BlockJacobian` (one block per hand; inter-hand depth, shape symmetry and
@@ -365,8 +366,16 @@ class Tracker:
         the model per Jacobian, no tangents; agrees with ``torch.func`` forward mode to rounding
         (tests/papers/test_rgb2hands_jacobian.py). With ``with_residual`` the callable returns ``(J, r)``, the
         residuals from the same posed points (``returns_residual`` is set: :func:`hands.fitting.solve` then
-        needs no separate residual pass with ``lookahead``)."""
+        needs no separate residual pass with ``lookahead``).
+
+        ``backend``: ``"fused"`` (the whole pass in two compiled calls, :mod:`hands.papers.rgb2hands._fused`;
+        needs numba), ``"torch"`` (the model's derivatives from :meth:`StackedPoser.jacobian`, the terms' rows
+        assembled in torch; the reference the fused pass is tested against), ``"auto"``: fused when numba
+        imports."""
         from hands.fitting.lm import BlockJacobian
+
+        if backend not in ("auto", "fused", "torch"):
+            raise ValueError(f"analytic_jacobian: backend must be 'auto', 'fused' or 'torch', got {backend!r}")
 
         tw, vidx = cfg.weights, self.vidx_t
         fit_kp = list(FIT_KP)
@@ -425,6 +434,12 @@ class Tracker:
                 rows_of[name] = n_rows
                 n_rows += n
         kern = _kernels_if_available()
+        if backend == "fused" or (backend == "auto" and kern is not None):
+            if kern is None:
+                raise ValueError("analytic_jacobian: backend 'fused' needs numba")
+            return self._fused_jacobian(
+                obs, K, cfg, prev_t, boundary, overlap, layout, valid, block_rows_t, dense_rows_t, with_residual
+            )
         k_np = K.numpy()
         c_dense = tw.lambda_d**0.5 * scale
 
@@ -494,6 +509,143 @@ class Tracker:
             dense_t = torch.cat(dense, 1) if dense else x.new_zeros(b, 0, 2 * n_p)
             out = BlockJacobian(blocks, block_rows_t, dense_t, dense_rows_t)
             return (out, heads(p, x)) if with_residual else out
+
+        jac.returns_residual = with_residual
+        return jac
+
+    def _fused_constants(self, centres: bool) -> tuple:
+        """The model-side arguments of :func:`hands.papers.rgb2hands._fused.posed_points`, made once."""
+        key = "_fused_c" if centres else "_fused_nc"
+        if getattr(self, key, None) is not None:
+            return getattr(self, key)
+        from hands.papers.rgb2hands import _kernels as kern
+
+        ps = self.poser
+        jb = ps._jacobian_buffers()
+        nj = len(ps.parents)
+        n3 = jb["rest_dirs"].shape[-1]
+        sj, sw = kern.sparse_skin(ps.w.numpy())
+        n_rigid = jb["rigid_j"].shape[1] if centres else nj
+
+        def arr(t) -> np.ndarray:
+            return np.ascontiguousarray(t.numpy() if isinstance(t, Tensor) else t)
+
+        pdirs = jb["pdirs"] if jb["has_correctives"] else torch.zeros(0, 9, n3, dtype=self.dtype)
+        consts = (
+            arr(ps.rest),
+            arr(ps.jdirs),
+            np.asarray(ps.parents, dtype=np.int64),
+            arr(jb["rest_dirs"]),
+            arr(ps.v0),
+            arr(pdirs),
+            arr(ps.sdirs),
+            sj,
+            sw,
+            jb["desc"].numpy().astype(sw.dtype),
+            jb["cor"].numpy().astype(np.uint8),
+            arr(ps.rest_tip0),
+            arr(ps.rest_tipd),
+            arr(ps.kp_index),
+            arr(ps.sph_w),
+            arr(jb["rigid_dirs"][:, :n_rigid]),
+            arr(jb["rigid_j"][:, :n_rigid]),
+            arr(jb["kp_rest_dirs"]),
+        )
+        setattr(self, key, (consts, n_rigid))
+        return consts, n_rigid
+
+    def _fused_jacobian(
+        self, obs, K, cfg, prev_t, boundary, overlap, layout, valid, block_rows_t, dense_rows_t, with_residual
+    ):
+        """:meth:`analytic_jacobian` by :mod:`hands.papers.rgb2hands._fused` (same contract, same layout)."""
+        from hands.fitting.lm import BlockJacobian
+        from hands.papers.rgb2hands import _fused
+
+        tw, vidx, dt = cfg.weights, self.vidx_t, self.dtype
+        npd = np.float32 if dt == torch.float32 else np.float64
+        b = len(obs)
+        n_fit = int(vidx.numel())
+        centres = cfg.use_overlap and overlap is not None
+        consts, n_rigid = self._fused_constants(centres)
+        n_v = consts[4].shape[1]
+        nj = len(self.poser.parents)
+        # the layout as term codes: first block / dense row and first residual of each term
+        lay = np.full((len(_fused.TERM_CODES), 2), -1, dtype=np.int64)
+        block_off = dense_off = r_off = 0
+        for name, n in layout:
+            code = _fused.TERM_CODES[name]
+            if n >= 0:
+                lay[code] = (block_off, r_off)
+                block_off += n
+                r_off += 2 * n
+            else:
+                lay[code] = (dense_off, r_off)
+                dense_off += -n
+                r_off += -n
+        n_rows, n_dense, n_res = block_off, dense_off, r_off
+        scale = pixel_scale(obs.width)
+        coef = np.zeros(_fused.N_COEF, dtype=npd)
+        coef[_fused.C_DENSE] = tw.lambda_d**0.5 * scale
+        coef[_fused.C_SIL] = tw.lambda_sil**0.5 * scale
+        coef[_fused.C_KEY] = tw.lambda_key**0.5 * scale
+        coef[_fused.C_INTRA] = tw.lambda_intra**0.5
+        coef[_fused.C_INTER] = tw.lambda_inter**0.5
+        coef[_fused.C_BETA] = tw.lambda_beta**0.5
+        coef[_fused.C_THETA] = tw.lambda_theta**0.5
+        coef[_fused.T_THETA] = tw.t_theta
+        coef[_fused.C_SYM] = tw.lambda_sym**0.5
+        coef[_fused.C_TAU] = tw.lambda_tau**0.5
+        coef[_fused.C_N] = tw.lambda_n**0.5
+        coef[_fused.C_S] = tw.lambda_s**0.5
+
+        def arr(t: Tensor, dtype=None) -> np.ndarray:
+            return np.ascontiguousarray(t.to(dt if dtype is None else dtype).numpy())
+
+        zeros3 = np.zeros((b, 2, 0), dtype=npd)
+        if valid is not None:
+            psi, val, q_in = arr(obs.psi_uv[:, :, vidx]), arr(valid), arr(obs.q_intra[:, :, vidx])
+        else:
+            psi, val, q_in = np.zeros((b, 2, 0, 2), dtype=npd), zeros3, zeros3
+        h, w = obs.height, obs.width
+        sil_consts = np.array([0, 1, w - 1, h - 1, w - 2, h - 2], dtype=npd)
+        if cfg.use_sil and boundary is not None:
+            sdf, bidx, bw = arr(obs.sdf), arr(boundary[0], torch.long), arr(boundary[1])
+        else:
+            sdf, bidx, bw = np.zeros((b, 2, 2, 2), dtype=npd), np.zeros((b, 2, 0), np.int64), zeros3
+        key_uv, key_valid = arr(obs.key_uv), arr(obs.key_valid)
+        q_inter, alpha = arr(obs.q_inter), arr(obs.alpha)
+        prev = arr(prev_t) if prev_t is not None else np.zeros((b, 2 * N_HAND), dtype=npd)
+        pose_mean = arr(self.pose_mean)
+        if centres:
+            pairs, mask, sig = overlap
+            pairs, pmask, sig = arr(pairs, torch.long), arr(mask), arr(sig.reshape(b, -1))
+        else:
+            pairs, pmask = np.zeros((b, 0, 2), np.int64), np.zeros((b, 0), dtype=npd)
+            sig = np.zeros((b, 2), dtype=npd)
+        kmat = np.ascontiguousarray(K.numpy(), dtype=npd)
+        kp_index = consts[13]
+        fit_kp = np.asarray(FIT_KP, dtype=np.int64)
+
+        def jac(x: Tensor) -> tuple[BlockJacobian, Tensor] | BlockJacobian:
+            nb = x.shape[0]
+            xn = np.ascontiguousarray(x.detach().numpy())
+            xv = np.empty((nb, 2, n_v, 3), dtype=npd)
+            jv = np.empty((nb, 2, n_v, 3, N_HAND), dtype=npd)
+            xr = np.empty((nb, 2, n_rigid, 3), dtype=npd)
+            jr = np.empty((nb, 2, n_rigid, 3, N_HAND), dtype=npd)
+            palm = np.empty((nb, 2), dtype=npd)
+            dpalm = np.empty((nb, 2, 10), dtype=npd)
+            _fused.posed_points(xn, *consts, xv, jv, xr, jr, palm, dpalm)
+            blocks = torch.zeros(nb, 2, n_rows, N_HAND, dtype=dt)
+            dense = torch.zeros(nb, n_dense, 2 * N_HAND, dtype=dt)
+            r = torch.zeros(nb, n_res, dtype=dt)
+            _fused.term_rows(
+                xn, xv, jv, xr, jr, palm, dpalm, n_fit, nj, kp_index, fit_kp, kmat, coef, lay,
+                psi, val, q_in, sdf, sil_consts, bidx, bw, key_uv, key_valid, q_inter, alpha, prev, pose_mean,
+                pairs, pmask, sig, blocks.numpy(), dense.numpy(), r.numpy(),
+            )  # fmt: skip
+            out = BlockJacobian(blocks, block_rows_t, dense, dense_rows_t)
+            return (out, r) if with_residual else out
 
         jac.returns_residual = with_residual
         return jac
