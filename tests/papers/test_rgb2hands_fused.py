@@ -27,6 +27,7 @@ def _model(dtype: torch.dtype, correctives: bool) -> TwoHandModel:
         g = torch.Generator().manual_seed(9)
         for hand in model.hands:
             hand.posedirs.copy_(torch.randn(hand.posedirs.shape, generator=g, dtype=torch.float64).to(dtype) * 1e-3)
+            hand._prepare_lbs()  # the forward's layouts from the changed arrays
     return model
 
 
@@ -130,3 +131,22 @@ def test_tracking_with_the_fused_pass_matches_the_torch_one(scene, monkeypatch):
     for name in ("betas", "pose", "global_orient", "transl"):
         np.testing.assert_allclose(getattr(a, name), getattr(b, name), rtol=0, atol=1e-7)
     np.testing.assert_allclose(a.energy, b.energy, rtol=1e-7)
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+@pytest.mark.parametrize("correctives", [False, True])
+def test_posed_meshes_equal_the_model_forward_and_the_poser_centres(dtype, correctives):
+    model = _model(dtype, correctives)
+    tr = F.Tracker(model, F.FitterConfig(dtype="float64" if dtype == torch.float64 else "float32"))
+    g = torch.Generator().manual_seed(1)
+    x = (torch.randn(3, 2 * E.N_HAND, generator=g, dtype=torch.float64) * 0.4).to(dtype)
+    x.view(3, 2, E.N_HAND)[:, :, 58:61] = torch.tensor([0.0, 0.0, 0.5], dtype=dtype)
+    verts, centres = tr.posed_meshes(x)
+    betas, pose, go, trn = E.split_params(x)
+    with torch.no_grad():
+        ref_v = model(betas=betas, pose=pose, global_orient=go, transl=trn).vertices
+        ref_c = tr.poser(x).centres
+    tol = 1e-12 if dtype == torch.float64 else 2e-6
+    assert verts.dtype == dtype and verts.shape == ref_v.shape and centres.shape == ref_c.shape
+    torch.testing.assert_close(verts, ref_v, rtol=0, atol=tol)
+    torch.testing.assert_close(centres, ref_c, rtol=0, atol=tol)

@@ -76,52 +76,10 @@ def posed_points(
     n_rigid = xr.shape[2]
     n_sph = n_rigid - nj
     dt = xv.dtype
-    aa = np.empty((nb, 2, nj, 3), dt)
-    rest_j = np.empty((nb, 2, nj, 3), dt)
-    for b in range(nb):
-        for h in range(2):
-            o = h * N_PAR
-            for k in range(nj):
-                for a in range(3):
-                    aa[b, h, k, a] = x[b, o + 55 + a] if k == 0 else x[b, o + 10 + 3 * (k - 1) + a]
-                    s = np.float64(rest[h, k, a])
-                    for ll in range(10):
-                        s += x[b, o + ll] * jdirs[h, k, a, ll]
-                    rest_j[b, h, k, a] = s
-    rot = np.empty((nb, 2, nj, 3, 3), dt)
-    q = np.empty((nb, 2, nj, 3, 3), dt)
-    omega = np.empty((nb, 2, nj, 3, 3), dt)
-    c = np.empty((nb, 2, nj, 3), dt)
-    offs = np.empty((nb, 2, nj, 3), dt)
-    dc = np.empty((nb, 2, nj, 3, 10), dt)
-    e = np.empty((nb, 2, nj, 3, 10), dt)
-    dr = np.empty((nb, 2, m1, 3, 9), dt)
-    kinematics(aa, rest_j, jdirs, parents, rot, q, c, dc, omega, offs, e, dr)
+    rest_j, rot, q, c, dc, omega, offs, e, dr = _kinematic_state(x, rest, jdirs, parents, dt)
     has_cor = pdirs.shape[0] > 0
-    vt = np.empty((nb, 2, n, 3), dt)
+    vt = _rest_vertices(x, rot, rest_dirs, v0, has_cor, dt)
     acc = np.empty(n3)
-    coef = np.empty(10 + 9 * m1)
-    for b in range(nb):
-        for h in range(2):
-            o = h * N_PAR
-            for ll in range(10):
-                coef[ll] = x[b, o + ll]
-            n_coef = 10
-            if has_cor:
-                for m in range(m1):
-                    for i in range(3):
-                        for j in range(3):
-                            coef[10 + 9 * m + 3 * i + j] = rot[b, h, m + 1, i, j] - (1.0 if i == j else 0.0)
-                n_coef = 10 + 9 * m1
-            for col in range(n3):
-                acc[col] = 0.0
-            for f in range(n_coef):
-                cf = coef[f]
-                for col in range(n3):
-                    acc[col] += cf * rest_dirs[h, f, col]
-            for v in range(n):
-                for a in range(3):
-                    vt[b, h, v, a] = v0[h, v, a] + acc[3 * v + a]
     if has_cor:
         dp = np.empty((2, m1, nb, 3, n, 3), dt)
         for h in range(2):
@@ -139,22 +97,11 @@ def posed_points(
                                 dp[h, m, b, i, v, a] = acc[3 * v + a]
     else:
         dp = np.zeros((2, m1, 1, 3, 1, 3), dt)
+    rkp = _rest_keypoints(x, rest_j, rest_tip0, rest_tipd, kp_index, dt)
     n_kp = kp_index.shape[0]
-    rkp = np.empty((nb, 2, n_kp, 3), dt)
     r_rest = np.empty((nb, 2, n_rigid, 3), dt)
     for b in range(nb):
         for h in range(2):
-            o = h * N_PAR
-            for k in range(n_kp):
-                src = kp_index[k]
-                for a in range(3):
-                    if src < nj:
-                        rkp[b, h, k, a] = rest_j[b, h, src, a]
-                    else:
-                        s = np.float64(rest_tip0[h, src - nj, a])
-                        for ll in range(10):
-                            s += x[b, o + ll] * rest_tipd[h, src - nj, a, ll]
-                        rkp[b, h, k, a] = s
             for k in range(nj):
                 for a in range(3):
                     r_rest[b, h, k, a] = rest_j[b, h, k, a]
@@ -185,6 +132,136 @@ def posed_points(
                 s += d1 / pl * (kp_rest_dirs[h, 9, 1, ll] - kp_rest_dirs[h, 0, 1, ll])
                 s += d2 / pl * (kp_rest_dirs[h, 9, 2, ll] - kp_rest_dirs[h, 0, 2, ll])
                 dpalm[b, h, ll] = s
+
+
+@njit(cache=True, fastmath=True)
+def _kinematic_state(x, rest, jdirs, parents, dt):  # pragma: no cover
+    """Shaped rest joints and :func:`~hands.papers.rgb2hands._kernels.kinematics` of ``x (B, 122)``."""
+    nb = x.shape[0]
+    nj = rest.shape[1]
+    aa = np.empty((nb, 2, nj, 3), dt)
+    rest_j = np.empty((nb, 2, nj, 3), dt)
+    for b in range(nb):
+        for h in range(2):
+            o = h * N_PAR
+            for k in range(nj):
+                for a in range(3):
+                    aa[b, h, k, a] = x[b, o + 55 + a] if k == 0 else x[b, o + 10 + 3 * (k - 1) + a]
+                    s = np.float64(rest[h, k, a])
+                    for ll in range(10):
+                        s += x[b, o + ll] * jdirs[h, k, a, ll]
+                    rest_j[b, h, k, a] = s
+    rot = np.empty((nb, 2, nj, 3, 3), dt)
+    q = np.empty((nb, 2, nj, 3, 3), dt)
+    omega = np.empty((nb, 2, nj, 3, 3), dt)
+    c = np.empty((nb, 2, nj, 3), dt)
+    offs = np.empty((nb, 2, nj, 3), dt)
+    dc = np.empty((nb, 2, nj, 3, 10), dt)
+    e = np.empty((nb, 2, nj, 3, 10), dt)
+    dr = np.empty((nb, 2, nj - 1, 3, 9), dt)
+    kinematics(aa, rest_j, jdirs, parents, rot, q, c, dc, omega, offs, e, dr)
+    return rest_j, rot, q, c, dc, omega, offs, e, dr
+
+
+@njit(cache=True, fastmath=True)
+def _rest_vertices(x, rot, rest_dirs, v0, has_cor, dt):  # pragma: no cover
+    """``v0 + [betas, vec(R_m - I)] @ rest_dirs`` per hand: ``(B, 2, n, 3)`` rest vertices with correctives
+    (without ``has_cor`` only the shape rows are read)."""
+    nb = x.shape[0]
+    m1 = rot.shape[2] - 1
+    n = v0.shape[1]
+    n3 = 3 * n
+    vt = np.empty((nb, 2, n, 3), dt)
+    acc = np.empty(n3)
+    coef = np.empty(10 + 9 * m1)
+    for b in range(nb):
+        for h in range(2):
+            o = h * N_PAR
+            for ll in range(10):
+                coef[ll] = x[b, o + ll]
+            n_coef = 10
+            if has_cor:
+                for m in range(m1):
+                    for i in range(3):
+                        for j in range(3):
+                            coef[10 + 9 * m + 3 * i + j] = rot[b, h, m + 1, i, j] - (1.0 if i == j else 0.0)
+                n_coef = 10 + 9 * m1
+            for col in range(n3):
+                acc[col] = 0.0
+            for f in range(n_coef):
+                cf = coef[f]
+                for col in range(n3):
+                    acc[col] += cf * rest_dirs[h, f, col]
+            for v in range(n):
+                for a in range(3):
+                    vt[b, h, v, a] = v0[h, v, a] + acc[3 * v + a]
+    return vt
+
+
+@njit(cache=True, fastmath=True)
+def _rest_keypoints(x, rest_j, rest_tip0, rest_tipd, kp_index, dt):  # pragma: no cover
+    """``(B, 2, 21, 3)`` rest keypoints: the shaped joints, and the tips ``rest_tip0 + rest_tipd beta``."""
+    nb = x.shape[0]
+    nj = rest_j.shape[2]
+    n_kp = kp_index.shape[0]
+    rkp = np.empty((nb, 2, n_kp, 3), dt)
+    for b in range(nb):
+        for h in range(2):
+            o = h * N_PAR
+            for k in range(n_kp):
+                src = kp_index[k]
+                for a in range(3):
+                    if src < nj:
+                        rkp[b, h, k, a] = rest_j[b, h, src, a]
+                    else:
+                        s = np.float64(rest_tip0[h, src - nj, a])
+                        for ll in range(10):
+                            s += x[b, o + ll] * rest_tipd[h, src - nj, a, ll]
+                        rkp[b, h, k, a] = s
+    return rkp
+
+
+@njit(cache=True, fastmath=True)
+def posed_forward(x, rest, jdirs, parents, rest_dirs, v0, has_cor, skin_j, skin_w, rest_tip0, rest_tipd, kp_index,
+                  sph_w, sph_j, out_v, out_c):  # fmt: skip  # pragma: no cover
+    """The full meshes and the collision sphere centres of ``x (B, 122)``, no derivatives (the fitter's boundary
+    and overlap selections): as :func:`posed_points` with ``rest_dirs (2, 145, 3 V)``, ``v0 (2, V, 3)`` and
+    ``skin_j, skin_w (2, V, K)`` of every vertex, ``sph_j (2, S)`` the spheres' joints. Outputs ``out_v (B, 2,
+    V, 3)``, ``out_c (B, 2, S, 3)``, metres, translation included."""
+    nb = x.shape[0]
+    dt = out_v.dtype
+    n = v0.shape[1]
+    nk = skin_j.shape[2]
+    rest_j, rot, q, c, dc, omega, offs, e, dr = _kinematic_state(x, rest, jdirs, parents, dt)
+    vt = _rest_vertices(x, rot, rest_dirs, v0, has_cor, dt)
+    rkp = _rest_keypoints(x, rest_j, rest_tip0, rest_tipd, kp_index, dt)
+    n_kp = kp_index.shape[0]
+    for b in range(nb):
+        for h in range(2):
+            o = h * N_PAR
+            for v in range(n):
+                p0, p1, p2 = vt[b, h, v, 0], vt[b, h, v, 1], vt[b, h, v, 2]
+                for a in range(3):
+                    s = 0.0
+                    for k in range(nk):
+                        j = skin_j[h, v, k]
+                        y = q[b, h, j, a, 0] * p0 + q[b, h, j, a, 1] * p1 + q[b, h, j, a, 2] * p2 + offs[b, h, j, a]
+                        s += skin_w[h, v, k] * y
+                    out_v[b, h, v, a] = s + x[b, o + 58 + a]
+            for k in range(sph_j.shape[1]):
+                j = sph_j[h, k]
+                r0 = 0.0
+                r1 = 0.0
+                r2 = 0.0
+                for i in range(n_kp):
+                    r0 += sph_w[h, k, i] * rkp[b, h, i, 0]
+                    r1 += sph_w[h, k, i] * rkp[b, h, i, 1]
+                    r2 += sph_w[h, k, i] * rkp[b, h, i, 2]
+                for a in range(3):
+                    out_c[b, h, k, a] = (
+                        q[b, h, j, a, 0] * r0 + q[b, h, j, a, 1] * r1 + q[b, h, j, a, 2] * r2 + offs[b, h, j, a]
+                        + x[b, o + 58 + a]
+                    )  # fmt: skip
 
 
 @njit(cache=True)

@@ -60,6 +60,7 @@ import torch
 from torch import Tensor
 
 from hands.papers.rgb2hands.energies import (
+    N_BETAS as N_BETAS_FIT,
     N_HAND,
     SPHERE_TO_SIGMA,
     Observations,
@@ -831,11 +832,10 @@ class Tracker:
         boundary = overlap = None
         if not (cfg.use_sil or cfg.use_overlap or cfg.use_dense or cfg.use_intra):
             return boundary, overlap
-        betas, pose, go, tr = split_params(x)
-        with torch.no_grad():
-            out = self.model(betas=betas, pose=pose, global_orient=go, transl=tr)
+        betas = split_params(x)[0]
+        verts, centres = self.posed_meshes(x)
         if cfg.use_sil or cfg.use_dense or cfg.use_intra:
-            verts = out.vertices.numpy().astype(np.float64)
+            verts = verts.numpy().astype(np.float64)
             sel = [
                 select_boundary(v, self.faces, K, obs.width, obs.height, self.vidx, cfg.boundary_vertices)
                 for v in verts
@@ -847,11 +847,62 @@ class Tracker:
             )
         if cfg.use_overlap:
             with torch.no_grad():
-                c = self.poser(x).centres
                 sig = self.overlap_sigmas(betas) if sigmas is None else sigmas
-                pairs, mask = select_overlap_pairs(c, sig, self.candidate_pairs, cfg.overlap_pairs)
+                pairs, mask = select_overlap_pairs(centres, sig, self.candidate_pairs, cfg.overlap_pairs)
             overlap = (pairs, mask, sig)
         return boundary, overlap
+
+    def posed_meshes(self, x: Tensor) -> tuple[Tensor, Tensor]:
+        """``x (B, 122)`` -> both hands' full meshes ``(B, 2, V, 3)`` and collision sphere centres ``(B, 2, S,
+        3)``, metres (no gradient): one compiled pass (:func:`hands.papers.rgb2hands._fused.posed_forward`), or
+        the model's forward and :class:`StackedPoser` without numba."""
+        if _kernels_if_available() is None:
+            betas, pose, go, tr = split_params(x)
+            with torch.no_grad():
+                out = self.model(betas=betas, pose=pose, global_orient=go, transl=tr)
+                return out.vertices, self.poser(x).centres
+        from hands.papers.rgb2hands import _fused
+
+        consts = self._mesh_constants()
+        b = x.shape[0]
+        verts = torch.empty(b, 2, consts[4].shape[1], 3, dtype=self.dtype)
+        centres = torch.empty(b, 2, consts[-1].shape[1], 3, dtype=self.dtype)
+        xn = np.ascontiguousarray(x.detach().to(self.dtype).numpy())
+        _fused.posed_forward(xn, *consts, verts.numpy(), centres.numpy())
+        return verts, centres
+
+    def _mesh_constants(self) -> tuple:
+        """The model-side arguments of :func:`hands.papers.rgb2hands._fused.posed_forward`, made once."""
+        if getattr(self, "_mesh_c", None) is not None:
+            return self._mesh_c
+        from hands.papers.rgb2hands import _kernels as kern
+
+        ps, hands = self.poser, self.model.hands
+        n = N_BETAS_FIT
+        rest_dirs = torch.stack(
+            [
+                torch.cat([m.shapedirs[..., :n].reshape(-1, n).T, m.posedirs.reshape(-1, m.posedirs.shape[-1]).T])
+                for m in hands
+            ]
+        )  # (2, 10 + 135, 3 V), column 3 v + axis
+        sj, sw = kern.sparse_skin(torch.stack([m.lbs_weights for m in hands]).numpy())
+        has_cor = bool(any(bool((m.posedirs != 0).any()) for m in hands))
+        self._mesh_c = (
+            np.ascontiguousarray(ps.rest.numpy()),
+            np.ascontiguousarray(ps.jdirs.contiguous().numpy()),
+            np.asarray(ps.parents, dtype=np.int64),
+            np.ascontiguousarray(rest_dirs.numpy()),
+            np.ascontiguousarray(torch.stack([m.v_template for m in hands]).numpy()),
+            has_cor,
+            sj,
+            sw,
+            np.ascontiguousarray(ps.rest_tip0.numpy()),
+            np.ascontiguousarray(ps.rest_tipd.contiguous().numpy()),
+            np.ascontiguousarray(ps.kp_index.numpy()),
+            np.ascontiguousarray(ps.sph_w.numpy()),
+            np.ascontiguousarray(ps.sph_j.numpy().astype(np.int64)),
+        )
+        return self._mesh_c
 
     def overlap_sigmas(self, betas: Tensor) -> Tensor:
         """``betas (B, 2, 10)`` -> ``(B, 2, S)`` the widths ``r / 3`` of the overlap Gaussians (energies docstring)."""
