@@ -59,8 +59,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from hands.papers.rgb2hands.energies import N_BETAS as N_BETAS_FIT
 from hands.papers.rgb2hands.energies import (
-    N_BETAS as N_BETAS_FIT,
     N_HAND,
     SPHERE_TO_SIGMA,
     Observations,
