@@ -60,6 +60,7 @@ MODES = ("marquardt", "levenberg")
 JACOBIANS = ("auto", "forward", "reverse", "central")
 STATUS = {0: "iteration budget exhausted", 1: "gtol", 2: "ftol", 3: "xtol", 4: "stalled (lambda > max_damping)"}
 _CHOL_RETRIES = 8
+_COMPILED = True  # the compiled per-iteration bookkeeping on CPU (_compiled_loop)
 
 
 @dataclass
@@ -152,6 +153,8 @@ def _where(cond: Tensor, new: Tensor | BlockJacobian, old: Tensor | BlockJacobia
     """Per problem ``new`` where ``cond (B,)`` else ``old`` (same row layout)."""
     if bool(cond.all()):
         return new
+    if not bool(cond.any()):
+        return old
     if isinstance(new, BlockJacobian):
         return BlockJacobian(
             torch.where(cond[:, None, None, None], new.blocks, old.blocks),
@@ -160,6 +163,71 @@ def _where(cond: Tensor, new: Tensor | BlockJacobian, old: Tensor | BlockJacobia
             new.dense_rows,
         )
     return torch.where(cond[:, None, None], new, old)
+
+
+def _compiled_loop(x0: Tensor) -> bool:
+    """Whether :func:`solve` runs its per-iteration bookkeeping compiled (:mod:`hands.fitting._compiled`): CPU
+    tensors and numba importable (``_COMPILED`` False turns it off, e.g. to compare both paths)."""
+    if not _COMPILED or x0.device.type != "cpu":
+        return False
+    from hands.fitting import _compiled
+
+    return bool(_compiled.AVAILABLE)
+
+
+def _steps_compiled(a: Tensor, g: Tensor, lam: Tensor, d: Tensor, fixed_diag: Tensor | None, active: Tensor):
+    """:func:`_steps_torch` by :func:`hands.fitting._compiled.damped_steps` (``lam`` is raised in place)."""
+    from hands.fitting import _compiled
+
+    b, p = g.shape
+    dx = torch.empty(b, p, dtype=g.dtype)
+    go = torch.empty(b, dtype=torch.bool)
+    fd = fixed_diag if fixed_diag is not None else torch.zeros(0, p, dtype=g.dtype)
+    _compiled.damped_steps(
+        a.contiguous().numpy(),
+        g.contiguous().numpy(),
+        lam.numpy(),
+        d.contiguous().numpy(),
+        fd.contiguous().numpy(),
+        active.numpy(),
+        _CHOL_RETRIES,
+        dx.numpy(),
+        go.numpy(),
+    )
+    return dx, go
+
+
+def _steps_torch(
+    a: Tensor, g: Tensor, lam: Tensor, d: Tensor, fixed_diag: Tensor | None, active: Tensor, eye: Tensor
+) -> tuple[Tensor, Tensor, Tensor]:
+    """Steps ``(A + lambda D) dx = -g`` by batched Cholesky; a problem whose matrix is not numerically positive
+    definite gets ``lambda *= 10`` and is factorised again, up to ``_CHOL_RETRIES`` times. Returns ``dx (B, P)``
+    (0 where no step is taken), ``go (B,)`` (active and solved) and the damping."""
+    b, p = g.shape
+    m = a.clone()
+    torch.diagonal(m, dim1=1, dim2=2).add_(lam[:, None] * d if fixed_diag is None else lam[:, None] * d + fixed_diag)
+    chol, info = torch.linalg.cholesky_ex(m)
+    solved = info == 0
+    if bool(solved.all()):
+        dx = torch.cholesky_solve(-g[:, :, None], chol)[:, :, 0]
+    else:  # not numerically positive definite: lambda x10 for those problems, up to _CHOL_RETRIES times
+        dx = torch.zeros(b, p, dtype=g.dtype, device=g.device)
+        lam_try = lam.clone()
+        for _retry in range(_CHOL_RETRIES + 1):
+            ok = info == 0
+            step = torch.cholesky_solve(-g[:, :, None], torch.where(ok[:, None, None], chol, eye))[:, :, 0]
+            dx = torch.where(ok[:, None] & ~solved[:, None], step, dx)
+            solved = solved | ok
+            if bool(solved[active].all()) or _retry == _CHOL_RETRIES:
+                break
+            lam_try = torch.where(solved, lam_try, lam_try * 10.0)
+            m = a.clone()
+            extra = lam_try[:, None] * d
+            torch.diagonal(m, dim1=1, dim2=2).add_(extra if fixed_diag is None else extra + fixed_diag)
+            chol, info = torch.linalg.cholesky_ex(m)
+        lam = torch.where(active, lam_try, lam)
+    go = active & solved
+    return dx * go[:, None], go, lam
 
 
 def _normal(jac: Tensor | BlockJacobian, r: Tensor) -> tuple[Tensor, Tensor]:
@@ -397,7 +465,10 @@ def solve(
 
     dt, dev = x0.dtype, x0.device
     b, p = x0.shape
-    x = x0.detach().clone()
+    x = x0.detach().clone(memory_format=torch.contiguous_format)
+    fast = _compiled_loop(x0)
+    if fast:
+        from hands.fitting import _compiled
     free = torch.ones(b, p, dtype=torch.bool, device=dev)
     if fixed is not None:
         fixed_t = torch.as_tensor(fixed, device=dev)
@@ -497,6 +568,8 @@ def solve(
     with torch.no_grad():
         if sqrt_w is not None:
             r = r * sqrt_w
+        if fast:  # updated in place by the compiled loop: our own copy
+            r = r.clone(memory_format=torch.contiguous_format)
         cost = 0.5 * (r * r).sum(1)
         if not bool(torch.isfinite(cost).all()):
             raise ValueError("lm.solve: residual_fn is not finite at x0")
@@ -539,32 +612,10 @@ def solve(
             if not bool(active.any()):
                 break
             n_iter += active
-            m = a.clone()
-            torch.diagonal(m, dim1=1, dim2=2).add_(
-                lam[:, None] * d if fixed_diag is None else lam[:, None] * d + fixed_diag
-            )
-            chol, info = torch.linalg.cholesky_ex(m)
-            solved = info == 0
-            if bool(solved.all()):
-                dx = torch.cholesky_solve(-g[:, :, None], chol)[:, :, 0]
-            else:  # not numerically positive definite: lambda x10 for those problems, up to _CHOL_RETRIES times
-                dx = torch.zeros(b, p, dtype=dt, device=dev)
-                lam_try = lam.clone()
-                for _retry in range(_CHOL_RETRIES + 1):
-                    ok = info == 0
-                    step = torch.cholesky_solve(-g[:, :, None], torch.where(ok[:, None, None], chol, eye))[:, :, 0]
-                    dx = torch.where(ok[:, None] & ~solved[:, None], step, dx)
-                    solved = solved | ok
-                    if bool(solved[active].all()) or _retry == _CHOL_RETRIES:
-                        break
-                    lam_try = torch.where(solved, lam_try, lam_try * 10.0)
-                    m = a.clone()
-                    extra = lam_try[:, None] * d
-                    torch.diagonal(m, dim1=1, dim2=2).add_(extra if fixed_diag is None else extra + fixed_diag)
-                    chol, info = torch.linalg.cholesky_ex(m)
-                lam = torch.where(active, lam_try, lam)
-            go = active & solved
-            dx = dx * go[:, None]
+            if fast:
+                dx, go = _steps_compiled(a, g, lam, d, fixed_diag, active)  # lam raised in place where retried
+            else:
+                dx, go, lam = _steps_torch(a, g, lam, d, fixed_diag, active, eye)
             if free_f is not None:
                 dx = dx * free_f
             x_new = x + dx
@@ -576,32 +627,41 @@ def solve(
                 n_res_evals += 1
                 if sqrt_w is not None:
                     r_new = r_new * sqrt_w
-            cost_new = torch.nan_to_num(0.5 * (r_new * r_new).sum(1), nan=torch.inf)
-            pred = 0.5 * (dx * (lam[:, None] * d * dx - g)).sum(1)
-            actual = cost - cost_new
-            accept = go & (actual > 0) & (pred > 0)
-            rejected = active & ~accept
-            # Nielsen's damping update: accepted lambda *= max(1/3, 1 - (2 rho - 1)^3), nu = 2; rejected
-            # lambda *= nu, nu *= 2
-            rho = actual / pred.abs().clamp_min(torch.finfo(dt).tiny)
-            shrink = (1.0 - (2.0 * rho - 1.0) ** 3).clamp_min(1.0 / 3.0)
-            factor = torch.where(accept, shrink, torch.where(rejected, nu, torch.ones_like(nu)))
-            lam = (lam * factor).clamp_min(lam_floor)
-            nu = torch.where(accept, two, torch.where(rejected, nu * 2.0, nu))
-            small_f = accept & (actual <= ftol * cost)
-            small_x = accept & (dx.norm(dim=1) <= xtol * (x.norm(dim=1) + xtol))
-            x = torch.where(accept[:, None], x_new, x)
-            r = torch.where(accept[:, None], r_new, r)
+            if fast:  # x, r, cost, lam, nu, status in place
+                accept = torch.empty(b, dtype=torch.bool)
+                _compiled.accept_steps(
+                    x.numpy(), x_new.numpy(), r.numpy(), r_new.contiguous().numpy(), cost.numpy(), dx.numpy(),
+                    g.contiguous().numpy(), lam.numpy(), d.contiguous().numpy(), nu.numpy(), status.numpy(),
+                    go.numpy(), active.numpy(), float(ftol), float(xtol), lam_floor, float(max_damping),
+                    torch.finfo(dt).tiny, accept.numpy(),
+                )  # fmt: skip
+            else:
+                cost_new = torch.nan_to_num(0.5 * (r_new * r_new).sum(1), nan=torch.inf)
+                pred = 0.5 * (dx * (lam[:, None] * d * dx - g)).sum(1)
+                actual = cost - cost_new
+                accept = go & (actual > 0) & (pred > 0)
+                rejected = active & ~accept
+                # Nielsen's damping update: accepted lambda *= max(1/3, 1 - (2 rho - 1)^3), nu = 2; rejected
+                # lambda *= nu, nu *= 2
+                rho = actual / pred.abs().clamp_min(torch.finfo(dt).tiny)
+                shrink = (1.0 - (2.0 * rho - 1.0) ** 3).clamp_min(1.0 / 3.0)
+                factor = torch.where(accept, shrink, torch.where(rejected, nu, torch.ones_like(nu)))
+                lam = (lam * factor).clamp_min(lam_floor)
+                nu = torch.where(accept, two, torch.where(rejected, nu * 2.0, nu))
+                small_f = accept & (actual <= ftol * cost)
+                small_x = accept & (dx.norm(dim=1) <= xtol * (x.norm(dim=1) + xtol))
+                x = torch.where(accept[:, None], x_new, x)
+                r = torch.where(accept[:, None], r_new, r)
+                cost = torch.where(accept, cost_new, cost)
+                open_ = status == 0
+                status.masked_fill_(open_ & small_f, 2)
+                status.masked_fill_(open_ & ~small_f & small_x, 3)
+                status.masked_fill_((status == 0) & (lam > max_damping), 4)
             if use_lookahead:
                 jac = _where(accept, jac_new, jac)
-            cost = torch.where(accept, cost_new, cost)
-            open_ = status == 0
-            status.masked_fill_(open_ & small_f, 2)
-            status.masked_fill_(open_ & ~small_f & small_x, 3)
-            status.masked_fill_((status == 0) & (lam > max_damping), 4)
             need_jac = bool(accept.any())
-            hist_cost.append(cost)
-            hist_lam.append(lam)
+            hist_cost.append(cost.clone() if fast else cost)
+            hist_lam.append(lam.clone() if fast else lam)
             hist_acc.append(accept)
         empty_acc = torch.zeros(0, b, dtype=torch.bool, device=dev)
         return LMResult(

@@ -51,14 +51,27 @@ def vertex_jacobian(q, offs, c, omega, e, vt, dp, sdirs, skin_j, skin_w, desc, c
         entry written).
     """
     nb, _, n, _ = vt.shape
-    nk = skin_j.shape[2]
+    nk_max = skin_j.shape[2]
     nj = q.shape[2]
-    y = np.empty((nk, 3), dtype=vt.dtype)
+    y = np.empty((nk_max, 3), dtype=vt.dtype)
     m_bl = np.empty((3, 3), dtype=vt.dtype)
+    # each joint's ancestors (itself included): the rotations whose subtree holds it
+    anc = np.zeros((nj, nj), dtype=np.int64)
+    n_anc = np.zeros(nj, dtype=np.int64)
+    for j in range(nj):
+        for m in range(nj):
+            if desc[m, j] != 0.0:
+                anc[j, n_anc[j]] = m
+                n_anc[j] += 1
+    zs = np.empty((nj, 3))
+    wms = np.empty(nj)
     for b in range(nb):
         for h in range(2):
             for v in range(n):
                 _zero_point(out_j, b, h, v)
+                nk = 0  # the vertex's nonzero weights come first, padding (weight 0) after
+                while nk < nk_max and skin_w[h, v, nk] != 0.0:
+                    nk += 1
                 p0, p1, p2 = vt[b, h, v, 0], vt[b, h, v, 1], vt[b, h, v, 2]
                 for a in range(3):
                     for d in range(3):
@@ -80,25 +93,29 @@ def vertex_jacobian(q, offs, c, omega, e, vt, dp, sdirs, skin_j, skin_w, desc, c
                 out_x[b, h, v, 0] = x0
                 out_x[b, h, v, 1] = x1
                 out_x[b, h, v, 2] = x2
-                # rotations: omega_m,i x (sum_{j in D(m)} w_j (A_j p~) - W_m c_m)
+                # rotations: omega_m,i x (sum_{j in D(m)} w_j (A_j p~) - W_m c_m), the sums over the weights in
+                # their order, each weight added to the joints above it
                 for m in range(nj):
-                    z0 = 0.0
-                    z1 = 0.0
-                    z2 = 0.0
-                    wm = 0.0
-                    for k in range(nk):
-                        j = skin_j[h, v, k]
-                        if desc[m, j] != 0.0:
-                            w = skin_w[h, v, k]
-                            z0 += w * y[k, 0]
-                            z1 += w * y[k, 1]
-                            z2 += w * y[k, 2]
-                            wm += w
+                    zs[m, 0] = 0.0
+                    zs[m, 1] = 0.0
+                    zs[m, 2] = 0.0
+                    wms[m] = 0.0
+                for k in range(nk):
+                    j = skin_j[h, v, k]
+                    w = skin_w[h, v, k]
+                    for t in range(n_anc[j]):
+                        m = anc[j, t]
+                        zs[m, 0] += w * y[k, 0]
+                        zs[m, 1] += w * y[k, 1]
+                        zs[m, 2] += w * y[k, 2]
+                        wms[m] += w
+                for m in range(nj):
+                    wm = wms[m]
                     if wm == 0.0:
                         continue
-                    z0 -= wm * c[b, h, m, 0]
-                    z1 -= wm * c[b, h, m, 1]
-                    z2 -= wm * c[b, h, m, 2]
+                    z0 = zs[m, 0] - wm * c[b, h, m, 0]
+                    z1 = zs[m, 1] - wm * c[b, h, m, 1]
+                    z2 = zs[m, 2] - wm * c[b, h, m, 2]
                     _rotation_columns(out_j, b, h, v, omega, m, z0, z1, z2)
                 # pose correctives: M d p~ / d w_m,i
                 for m in range(1, nj):
