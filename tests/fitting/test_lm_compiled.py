@@ -132,3 +132,26 @@ def test_history_is_a_record_not_a_view(monkeypatch):
     assert not torch.equal(res.history_cost[0], res.history_cost[-1])
     assert torch.equal(res.history_cost[-1], res.cost) and torch.equal(res.history_damping[-1], res.damping)
     assert lm._compiled_loop(x0) and not lm._compiled_loop(x0.to("meta"))
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_compiled_block_normal_equations_equal_the_torch_ones(monkeypatch, dtype):
+    g = torch.Generator().manual_seed(5)
+    blocks = torch.randn(3, 2, 40, 7, generator=g, dtype=torch.float64)
+    blocks[torch.rand(blocks.shape, generator=g) < 0.6] = 0.0  # sparse rows, as a hand model's
+    dense = torch.randn(3, 4, 14, generator=g, dtype=torch.float64)
+    dense[:, 1] = 0.0
+    perm = torch.randperm(84, generator=g)
+    jac = lm.BlockJacobian(blocks.to(dtype), perm[:80].reshape(2, 40), dense.to(dtype), perm[80:])
+    r = torch.randn(3, 84, generator=g, dtype=torch.float64).to(dtype)
+    a, gr = jac.normal(r)
+    with monkeypatch.context() as m:
+        m.setattr(lm, "_COMPILED", False)
+        a_ref, g_ref = jac.normal(r)
+    full = jac.to_dense().double()
+    assert a.dtype == dtype and a.shape == (3, 14, 14) and gr.shape == (3, 14)
+    tol = 1e-5 if dtype == torch.float32 else 1e-12
+    torch.testing.assert_close(a, a_ref, rtol=tol, atol=tol)
+    torch.testing.assert_close(gr, g_ref, rtol=tol, atol=tol)
+    torch.testing.assert_close(a.double(), full.transpose(1, 2) @ full, rtol=tol, atol=tol)
+    torch.testing.assert_close(gr.double(), (full.transpose(1, 2) @ r.double()[..., None])[..., 0], rtol=tol, atol=tol)

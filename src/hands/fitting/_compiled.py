@@ -143,3 +143,42 @@ def accept_steps(
         if status[b] == 0 and lam[b] > max_damping:
             status[b] = 4
         accept[b] = acc
+
+
+@njit(cache=True)
+def block_normal(blocks, block_rows, dense, dense_rows, r, a, g):  # pragma: no cover
+    """``J^T J`` and ``J^T r`` of a :class:`~hands.fitting.lm.BlockJacobian`, skipping its zero entries (a
+    hand-model residual depends on ~25 of a hand's 61 parameters): each row adds ``J_ri J_r.`` to row ``i`` of
+    ``A`` for its nonzero ``J_ri`` only (the inner loop over the columns vectorises).
+
+    Args:
+        blocks ``(B, H, Rh, Pb)``, block_rows ``(H, Rh)``, dense ``(B, Rd, P)``, dense_rows ``(Rd,)``: the
+        Jacobian; r ``(B, R)`` the residuals. Outputs (overwritten): a ``(B, P, P)``, g ``(B, P)``.
+    """
+    nb, nh, nr, pb = blocks.shape
+    p = nh * pb
+    for b in range(nb):
+        for i in range(p):
+            g[b, i] = 0.0
+            for j in range(p):
+                a[b, i, j] = 0.0
+        for h in range(nh):
+            o = h * pb
+            for k in range(nr):
+                rk = r[b, block_rows[h, k]]
+                for i in range(pb):
+                    v = blocks[b, h, k, i]
+                    if v == 0.0:
+                        continue
+                    g[b, o + i] += v * rk
+                    for j in range(pb):
+                        a[b, o + i, o + j] += v * blocks[b, h, k, j]
+        for k in range(dense.shape[1]):
+            rk = r[b, dense_rows[k]]
+            for i in range(p):
+                v = dense[b, k, i]
+                if v == 0.0:
+                    continue
+                g[b, i] += v * rk
+                for j in range(p):
+                    a[b, i, j] += v * dense[b, k, j]

@@ -132,8 +132,25 @@ class BlockJacobian:
         return out
 
     def normal(self, r: Tensor) -> tuple[Tensor, Tensor]:
-        """``J^T J (B, P, P)`` and ``J^T r (B, P)`` for residuals ``r (B, R)``."""
+        """``J^T J (B, P, P)`` and ``J^T r (B, P)`` for residuals ``r (B, R)`` (on CPU with numba: one compiled
+        pass that skips the zero entries, :func:`hands.fitting._compiled.block_normal`)."""
         b, _, p = self.shape
+        if _COMPILED and self.blocks.device.type == "cpu" and not self.blocks.requires_grad:
+            from hands.fitting import _compiled
+
+            if _compiled.AVAILABLE:
+                a = torch.empty(b, p, p, dtype=self.blocks.dtype)
+                g = torch.empty(b, p, dtype=self.blocks.dtype)
+                _compiled.block_normal(
+                    self.blocks.contiguous().numpy(),
+                    self.block_rows.contiguous().numpy(),
+                    self.dense.contiguous().numpy(),
+                    self.dense_rows.contiguous().numpy(),
+                    r.detach().contiguous().numpy(),
+                    a.numpy(),
+                    g.numpy(),
+                )
+                return a, g
         h, pb = self.blocks.shape[1], self.blocks.shape[3]
         bt = self.blocks.transpose(-1, -2)
         ab = bt @ self.blocks  # (B, H, Pb, Pb)
