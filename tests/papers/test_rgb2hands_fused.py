@@ -150,3 +150,17 @@ def test_posed_meshes_equal_the_model_forward_and_the_poser_centres(dtype, corre
     assert verts.dtype == dtype and verts.shape == ref_v.shape and centres.shape == ref_c.shape
     torch.testing.assert_close(verts, ref_v, rtol=0, atol=tol)
     torch.testing.assert_close(centres, ref_c, rtol=0, atol=tol)
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_compiled_overlap_selection_picks_the_torch_pairs(dtype):
+    model = TwoHandModel(dtype=dtype)
+    cands = torch.nonzero(E.overlap_candidates(model))
+    g = torch.Generator().manual_seed(4)
+    c = (torch.randn(3, 2, model.spheres[0].n_spheres, 3, generator=g, dtype=torch.float64) * 0.05).to(dtype)
+    sig = (torch.rand(3, 2, c.shape[2], generator=g, dtype=torch.float64) * 0.005 + 0.002).to(dtype)
+    fast = E.select_overlap_pairs(c, sig, cands, 1000)
+    ref = E.select_overlap_pairs(c.clone().requires_grad_(True), sig, cands, 1000)  # recording: the torch path
+    # the same overlapping pairs in the same order (the order of the padding pairs, overlap ~0, is not defined)
+    assert torch.equal(fast[1], ref[1]) and torch.equal(fast[0][fast[1]], ref[0][ref[1]])
+    assert bool(fast[1].any()) and not bool(fast[1].all())  # overlapping and padding pairs both present

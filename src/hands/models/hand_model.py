@@ -56,6 +56,42 @@ def _reprepare_lbs(module: HandModel, _incompatible) -> None:
     module._prepare_lbs()
 
 
+_COMPILED = True  # the compiled inference path of HandModel.forward (_compiled_ok)
+
+
+def _compiled_ok(*tensors: torch.Tensor) -> bool:
+    """Whether :meth:`HandModel.forward` may take its compiled path (:mod:`hands.models._lbs_compiled`): numba
+    present, CPU tensors of float32/64, no gradient to record, no ``torch.func`` transform active."""
+    if not _COMPILED:
+        return False
+    from hands.models import _lbs_compiled
+
+    dt = tensors[0].dtype
+    return (
+        _lbs_compiled.AVAILABLE
+        and dt in (torch.float32, torch.float64)
+        and all(t.device.type == "cpu" and t.dtype == dt for t in tensors)
+        and not (torch.is_grad_enabled() and any(t.requires_grad for t in tensors))
+        and not torch._C._are_functorch_transforms_active()
+    )
+
+
+def _compiled_constants(prep, model) -> tuple:
+    """Index arrays of the compiled path, from a :class:`~hands.models.lbs.PreparedLBS`: level order, parents in
+    level positions, MANO joint -> level position, the fingertips and the keypoint order."""
+    order = prep.level_perm.tolist()
+    pos = {j: i for i, j in enumerate(order)}
+    parents = model._parents_tuple
+    parents_lvl = np.array([pos[parents[j]] if parents[j] >= 0 else -1 for j in order], dtype=np.int64)
+    return (
+        prep.level_perm.numpy().astype(np.int64),
+        parents_lvl,
+        prep.level_inv.numpy().astype(np.int64),
+        model.fingertip_ids.numpy().astype(np.int64),
+        model._kp_index.numpy().astype(np.int64),
+    )
+
+
 def _batch_size(*tensors: torch.Tensor | None) -> int:
     sizes = {t.shape[0] for t in tensors if t is not None}
     if len(sizes) > 1:
@@ -220,12 +256,51 @@ class HandModel(nn.Module):
                 raise ValueError(
                     f"HandModel: rotations must be (B, {prep.n_joints}, 3, 3), got {tuple(rotations.shape)}"
                 )
+        if rotations is None and _compiled_ok(prep.basis, betas, full_pose, transl):
+            return self._forward_compiled(prep, betas, full_pose, transl)
         lbs_pose = full_pose if rotations is None else rotations
         vertices, joints, transforms, rest_joints, _ = lbs_prepared(prep, betas, lbs_pose, transl)
         keypoints = torch.cat([joints, vertices.index_select(1, self.fingertip_ids)], dim=1).index_select(
             1, self._kp_index
         )
         return HandOutput(vertices, joints, keypoints, transforms, rest_joints=rest_joints, full_pose=full_pose)
+
+    def _forward_compiled(self, prep, betas, full_pose, transl) -> HandOutput:
+        """:meth:`forward` through :mod:`hands.models._lbs_compiled` (plain CPU tensors; same results to
+        rounding): the three GEMMs of :func:`~hands.models.lbs.lbs_prepared` in torch, the rotations, the chain
+        and the per-vertex transform compiled."""
+        from hands.models import _lbs_compiled as comp
+
+        consts = getattr(self, "_compiled_consts", None)
+        if consts is None or consts[0] is not prep:
+            consts = self._compiled_consts = (prep, *_compiled_constants(prep, self))
+        _, level_perm, parents_lvl, level_inv, tips, kp_index = consts
+        b, n, k = betas.shape[0], prep.n_joints, prep.n_betas
+        dt = prep.basis.dtype
+        rot = torch.empty(b, n, 3, 3, dtype=dt)
+        x = torch.empty(b, 3 + k + 9 * (n - 1), dtype=dt)
+        comp.rotations_and_features(
+            np.ascontiguousarray(full_pose.detach().reshape(b, n, 3).numpy()),
+            level_perm,
+            np.ascontiguousarray(transl.detach().numpy()),
+            np.ascontiguousarray(betas.detach().numpy()),
+            k,
+            rot.numpy(),
+            x.numpy(),
+        )
+        v_posed = torch.addmm(prep.offset, x[:, 3:], prep.basis)  # (B, 3 V) planar, eqs. 3.9-3.10
+        jj = torch.addmm(prep.joint0, x[:, : 3 + k], prep.joint_t)
+        nv = v_posed.shape[1] // 3
+        a12 = torch.empty(b, n + 1, 12, dtype=dt)
+        joints = torch.empty(b, n, 3, dtype=dt)
+        transforms = torch.empty(b, n, 4, 4, dtype=dt)
+        comp.chain(rot.numpy(), jj.numpy(), parents_lvl, level_inv, a12.numpy(), joints.numpy(), transforms.numpy())
+        t = torch.matmul(a12.transpose(1, 2), prep.weights_t)  # (B, 12, V) skinning, eq. 3.11
+        vertices = torch.empty(b, nv, 3, dtype=dt)
+        keypoints = torch.empty(b, kp_index.shape[0], 3, dtype=dt)
+        comp.skin(t.numpy(), v_posed.numpy(), joints.numpy(), tips, kp_index, vertices.numpy(), keypoints.numpy())
+        rest = jj[:, : 3 * n].reshape(b, n, 3)
+        return HandOutput(vertices, joints, keypoints, transforms, rest_joints=rest, full_pose=full_pose)
 
     def sphere_centers(self, output: HandOutput) -> torch.Tensor:
         """Posed collision/SoG sphere centres.

@@ -363,3 +363,19 @@ def bilinear(img, uv, consts, out, grad, with_grad):  # pragma: no cover
                     du = (one - fv) * (g01 - g00) + fv * (g11 - g10)
                     grad[b, c, n, 0] = du if inside_u else zero * du
                     grad[b, c, n, 1] = (bot - top) if inside_v else zero * (bot - top)
+
+
+@njit(cache=True)
+def candidate_overlaps(c, sig, cand, out):  # pragma: no cover
+    """Normalised Gaussian overlaps of the candidate sphere pairs (:func:`~hands.papers.rgb2hands.energies.
+    pair_overlap`): ``c (B, N, 3)`` centres, ``sig (B, N)`` widths, ``cand (Nc, 2)`` pairs -> ``out (B, Nc)``."""
+    for b in range(c.shape[0]):
+        for k in range(cand.shape[0]):
+            i, j = cand[k, 0], cand[k, 1]
+            d2 = 0.0
+            for a in range(3):
+                e = np.float64(c[b, i, a]) - c[b, j, a]
+                d2 += e * e
+            si, sj = np.float64(sig[b, i]), np.float64(sig[b, j])
+            s2 = si * si + sj * sj
+            out[b, k] = (2.0 * si * sj / s2) ** 1.5 * np.exp(-d2 / (2.0 * s2))

@@ -804,22 +804,25 @@ def prepare_observations(
 
 
 # ------------------------------------------------------------------------------------------ terms
-def _compiled_lookup_ok(img: Tensor, uv: Tensor) -> bool:
-    """Whether :func:`sample_bilinear` may use the compiled loop: numba present, CPU tensors of one float dtype
-    (float32/64) at least 2 x 2, no gradient to record and no ``torch.func`` transform active."""
+def _plain_cpu(*tensors: Tensor) -> bool:
+    """Whether a compiled loop may replace torch operations on ``tensors``: numba present, CPU tensors of one
+    float dtype (float32/64), no gradient to record and no ``torch.func`` transform active."""
     from hands.papers.rgb2hands import _kernels
 
+    dt = tensors[0].dtype
     return (
         _kernels.AVAILABLE
-        and img.device.type == "cpu"
-        and uv.device.type == "cpu"
-        and img.dtype == uv.dtype
-        and img.dtype in (torch.float32, torch.float64)
-        and img.shape[-1] >= 2
-        and img.shape[-2] >= 2
-        and not (torch.is_grad_enabled() and (img.requires_grad or uv.requires_grad))
+        and dt in (torch.float32, torch.float64)
+        and all(t.device.type == "cpu" and t.dtype == dt for t in tensors)
+        and not (torch.is_grad_enabled() and any(t.requires_grad for t in tensors))
         and not torch._C._are_functorch_transforms_active()
     )
+
+
+def _compiled_lookup_ok(img: Tensor, uv: Tensor) -> bool:
+    """Whether :func:`sample_bilinear` may use the compiled loop: :func:`_plain_cpu` and an image of at least
+    2 x 2."""
+    return img.shape[-1] >= 2 and img.shape[-2] >= 2 and _plain_cpu(img, uv)
 
 
 def sample_bilinear(img: Tensor, uv: Tensor, with_grad: bool = False) -> Tensor | tuple[Tensor, Tensor]:
@@ -970,15 +973,24 @@ def select_overlap_pairs(centres: Tensor, sigmas: Tensor, candidates: Tensor, k:
     """The ``k`` candidate pairs with the largest overlap now: ``centres (B, 2, S, 3)``, ``sigmas (B, 2, S)``,
     ``candidates`` the ``(2S, 2S)`` bool matrix of :func:`overlap_candidates` or its ``(Nc, 2)`` long
     ``nonzero()`` (made once by the caller) -> ``pairs (B, k, 2)`` long into the stacked 2S spheres and
-    ``mask (B, k)`` (False = padding). Only the candidate pairs are evaluated."""
+    ``mask (B, k)`` (False = padding). Only the candidate pairs are evaluated (one compiled loop for plain CPU
+    tensors, :func:`hands.papers.rgb2hands._kernels.candidate_overlaps`)."""
     b = centres.shape[0]
     c = centres.reshape(b, -1, 3)
     s = sigmas.reshape(b, -1)
     cand = torch.nonzero(candidates) if candidates.dtype == torch.bool else candidates
-    n = c.shape[1]
-    flat = cand[:, 0] * n + cand[:, 1]
-    d2 = torch.cdist(c, c, compute_mode="donot_use_mm_for_euclid_dist").reshape(b, -1)[:, flat] ** 2
-    o = _overlap_of_distance(d2, s[:, cand[:, 0]], s[:, cand[:, 1]])  # every candidate (B, Nc)
+    if _plain_cpu(c, s):
+        from hands.papers.rgb2hands import _kernels
+
+        o = torch.empty(b, cand.shape[0], dtype=c.dtype)
+        _kernels.candidate_overlaps(
+            np.ascontiguousarray(c.numpy()), np.ascontiguousarray(s.numpy()), cand.contiguous().numpy(), o.numpy()
+        )
+    else:
+        n = c.shape[1]
+        flat = cand[:, 0] * n + cand[:, 1]
+        d2 = torch.cdist(c, c, compute_mode="donot_use_mm_for_euclid_dist").reshape(b, -1)[:, flat] ** 2
+        o = _overlap_of_distance(d2, s[:, cand[:, 0]], s[:, cand[:, 1]])  # every candidate (B, Nc)
     k = min(k, int(cand.shape[0]))
     val, top = o.topk(k, dim=1)
     return cand[top], val > 1e-8
