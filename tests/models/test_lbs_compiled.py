@@ -9,9 +9,8 @@ import numpy as np
 import pytest
 import torch
 
-from hands.models import _lbs_compiled
+from hands.models import _lbs_compiled, load_hand_model
 from hands.models import hand_model as hm
-from hands.models import load_hand_model
 
 sys.path.insert(0, str(Path(__file__).parent))
 import synthetic_mano as sm  # noqa: E402
