@@ -4,8 +4,10 @@ Run: ``python benchmarks/bench_lbs.py [--model builtin|random|PATH] [--repeats N
 [--threads 1 2] [--dtypes float32 float64]``
 
 Prints, per (dtype, batch, threads), the median time of our ``HandModel.forward`` (vertices + joints +
-keypoints, translation applied) and of the smplx MANO forward (``lbs`` + translation) on the same arrays and
-inputs, the ratio smplx/ours, and the largest vertex difference between the two (metres). The baseline is
+keypoints, translation applied; under ``torch.no_grad`` it takes its compiled inference path when numba imports),
+of the same forward with that path off (the torch path: what runs under autograd) and of the smplx MANO forward
+(``lbs`` + translation) on the same arrays and inputs, the ratios smplx/ours and smplx/torch path, and the
+largest vertex difference (metres). The baseline is
 ``smplx.lbs.lbs`` when the ``smplx`` package is importable; otherwise :func:`smplx_style_mano_forward`, a
 re-implementation here of the same sequence of operations (smplx's ``batch_rodrigues`` with its ``+1e-8`` angle
 offset, sequential per-joint chain, ``(B, V, 4, 4)`` skinning), which is what the table then says.
@@ -188,25 +190,40 @@ def main() -> None:
                 clock = time.process_time if cpu else time.perf_counter
                 inner = max(2, 100 // b)
                 with torch.no_grad():
-                    t_ours, t_base = _median_times(
+                    t_ours, t_torch, t_base = _median_times(
                         [
                             lambda m=model, a=(betas, pose, go, tr): m(*a),
+                            lambda m=model, a=(betas, pose, go, tr): _torch_path(m, a),
                             lambda f=base, a=(betas, go, pose, tr): f(*a),
                         ],
                         args.repeats,
                         inner,
                         clock,
                     )
-                rows.append((dname, b, th, t_ours, t_base, dv, "cpu" if cpu else "wall"))
+                rows.append((dname, b, th, t_ours, t_torch, t_base, dv, "cpu" if cpu else "wall"))
     print(
-        f"{'dtype':>8} | {'batch':>5} | {'thr':>3} | {'ours ms':>8} | {'smplx ms':>8} | {'smplx/ours':>10} | max |dv| m"
+        f"{'dtype':>8} | {'batch':>5} | {'thr':>3} | {'ours ms':>8} | {'torch ms':>8} | {'smplx ms':>8} | "
+        f"{'smplx/ours':>10} | {'smplx/torch':>11} | max |dv| m"
     )
-    print("-" * 78)
-    for dname, b, th, t_ours, t_base, dv, ck in rows:
+    print("-" * 104)
+    for dname, b, th, t_ours, t_torch, t_base, dv, ck in rows:
         print(
-            f"{dname:>8} | {b:>5} | {th:>3} | {1e3 * t_ours:>8.3f} | {1e3 * t_base:>8.3f} | "
-            f"{t_base / t_ours:>9.2f}x | {dv:.1e}    | {ck}"
+            f"{dname:>8} | {b:>5} | {th:>3} | {1e3 * t_ours:>8.3f} | {1e3 * t_torch:>8.3f} | {1e3 * t_base:>8.3f} | "
+            f"{t_base / t_ours:>9.2f}x | {t_base / t_torch:>10.2f}x | {dv:.1e}    | {ck}"
         )
+    print("ours: HandModel.forward as called (its compiled inference path when numba imports); torch: the same")
+    print("forward with that path off (what runs under autograd or torch.func)")
+
+
+def _torch_path(model: HandModel, args: tuple):
+    """``model(*args)`` with the compiled inference path off (:data:`hands.models.hand_model._COMPILED`)."""
+    from hands.models import hand_model  # noqa: PLC0415
+
+    hand_model._COMPILED = False
+    try:
+        return model(*args)
+    finally:
+        hand_model._COMPILED = True
 
 
 if __name__ == "__main__":

@@ -35,6 +35,11 @@ coloured) directions, all ``2 P`` perturbed points in one ``vmap`` ed call of th
 This is why ``residual_fn`` must keep the problems independent (no mixing across the batch dimension, e.g. no
 batch norm, no ``x.sum()`` over problems).
 
+On CPU with numba the loop's per-iteration bookkeeping (the damped Cholesky steps with their retries, the gain
+ratio, the damping update and the stopping tests) and a :class:`BlockJacobian`'s normal equations run as compiled
+loops (:mod:`hands.fitting._compiled`): the same formulas, iterates equal to the torch formulation's to rounding
+(tests/fitting/test_lm_compiled.py), without the ~60 tensor operations per iteration that dominate a small batch.
+
 Example (two problems, y = a exp(b t), different data per problem):
     >>> import torch
     >>> t = torch.linspace(0, 1, 20, dtype=torch.float64)

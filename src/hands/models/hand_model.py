@@ -1,5 +1,11 @@
 """The hand model layer: a thin ``torch.nn.Module`` holding a MANO-format model's buffers (thesis section 3.4).
 
+The forward is :func:`hands.models.lbs.lbs_prepared` (differentiable, ``torch.func``-traceable). For plain CPU
+tensors (no gradient to record, no ``torch.func`` transform: inference, evaluation, the fitters' selections) it
+takes a compiled path instead when numba imports (:mod:`hands.models._lbs_compiled`: the same GEMMs in torch, the
+rotations, the chain and the per-vertex transforms in compiled loops; equal to the torch path to rounding, 2-4x
+faster than smplx's MANO layer, ``benchmarks/bench_lbs.py``).
+
 Example:
     >>> model = load_hand_model("builtin", side="right")
     >>> out = model(betas=torch.zeros(2, 10), pose=torch.zeros(2, 45))
@@ -60,20 +66,11 @@ _COMPILED = True  # the compiled inference path of HandModel.forward (_compiled_
 
 
 def _compiled_ok(*tensors: torch.Tensor) -> bool:
-    """Whether :meth:`HandModel.forward` may take its compiled path (:mod:`hands.models._lbs_compiled`): numba
-    present, CPU tensors of float32/64, no gradient to record, no ``torch.func`` transform active."""
-    if not _COMPILED:
-        return False
-    from hands.models import _lbs_compiled
+    """Whether :meth:`HandModel.forward` may take its compiled path (:mod:`hands.models._lbs_compiled`):
+    :func:`hands._numba.plain_cpu` tensors."""
+    from hands._numba import plain_cpu
 
-    dt = tensors[0].dtype
-    return (
-        _lbs_compiled.AVAILABLE
-        and dt in (torch.float32, torch.float64)
-        and all(t.device.type == "cpu" and t.dtype == dt for t in tensors)
-        and not (torch.is_grad_enabled() and any(t.requires_grad for t in tensors))
-        and not torch._C._are_functorch_transforms_active()
-    )
+    return _COMPILED and plain_cpu(*tensors)
 
 
 def _compiled_constants(prep, model) -> tuple:

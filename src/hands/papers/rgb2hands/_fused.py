@@ -17,6 +17,10 @@ Same formulas as the torch formulation (tests/papers/test_rgb2hands_fused.py com
 both, every term on and off, float32 and float64); sums accumulate in float64, so the values agree to rounding,
 not bit for bit.
 
+numba's on-disk cache (``cache=True``) keys a function on its own file: after editing
+:mod:`hands.papers.rgb2hands._kernels`, whose loops these call, delete the ``__pycache__/*.nbi``/``*.nbc`` files
+of this module (a fresh checkout or install compiles everything anew).
+
 Term codes (rows of the ``layout`` argument of :func:`term_rows`): per-hand terms ``DENSE .. SCALE`` (block row
 offset or -1, residual offset), coupling terms ``INTER .. OVERLAP`` (dense row offset or -1, residual offset).
 """
@@ -26,7 +30,7 @@ from __future__ import annotations
 import numpy as np
 
 from hands._numba import njit
-from hands.papers.rgb2hands._kernels import kinematics, rigid_jacobian, vertex_jacobian
+from hands.papers.rgb2hands._kernels import bilinear_point, kinematics, rigid_jacobian, vertex_jacobian
 
 # per-hand terms (rows in the BlockJacobian's blocks), then the coupling terms (its dense rows)
 DENSE, SIL, KEY, INTRA, BETA, POSE, TEMPORAL, SCALE, INTER, SYM, OVERLAP = range(11)
@@ -264,26 +268,12 @@ def posed_forward(x, rest, jdirs, parents, rest_dirs, v0, has_cor, skin_j, skin_
                     )  # fmt: skip
 
 
-@njit(cache=True)
-def _bilinear_at(img, b, h, uu, vv, consts):  # pragma: no cover
-    """One point of :func:`hands.papers.rgb2hands._kernels.bilinear` (the same operations): value, d/du, d/dv."""
-    zero, one, wm1, hm1, wm2, hm2 = consts[0], consts[1], consts[2], consts[3], consts[4], consts[5]
-    bad = not (np.isfinite(uu) and np.isfinite(vv))
-    u = zero if bad else min(max(uu, zero), wm1)
-    v = zero if bad else min(max(vv, zero), hm1)
-    u0 = min(np.floor(u), wm2)
-    v0 = min(np.floor(v), hm2)
-    fu, fv = u - u0, v - v0
-    r, k = int(v0), int(u0)
-    g00, g01 = img[b, h, r, k], img[b, h, r, k + 1]
-    g10, g11 = img[b, h, r + 1, k], img[b, h, r + 1, k + 1]
-    top = (one - fu) * g00 + fu * g01
-    bot = (one - fu) * g10 + fu * g11
-    val = np.nan if bad else (one - fv) * top + fv * bot
-    du = (one - fv) * (g01 - g00) + fv * (g11 - g10)
-    gu = du if (uu >= zero and uu <= wm1) else zero * du
-    gv = (bot - top) if (vv >= zero and vv <= hm1) else zero * (bot - top)
-    return val, gu, gv
+@njit(cache=True, inline="always")
+def _projection_rows(cw, fx, sk, fy, px, py, pz):  # pragma: no cover
+    """``cw d Pi / d x`` at the point ``(px, py, pz)``: ``(a0, a1, a2)`` the u row, ``(0, b1, b2)`` the v row
+    (``Pi = (fx x / z + s y / z + cx, fy y / z + cy)``)."""
+    iz = 1.0 / pz
+    return (cw * fx * iz, cw * sk * iz, -cw * (fx * px + sk * py) * iz * iz, cw * fy * iz, -cw * fy * py * iz * iz)
 
 
 @njit(cache=True)
@@ -333,12 +323,7 @@ def term_rows(
                         r[b, ro_i + v] = c_i * ((q_intra[b, h, v] - (pz - zr)) * w)
                     if w == 0.0:
                         continue
-                    iz = 1.0 / pz
-                    a0 = c_d * w * fx * iz
-                    a1 = c_d * w * sk * iz
-                    a2 = -c_d * w * (fx * px + sk * py) * iz * iz
-                    b1 = c_d * w * fy * iz
-                    b2 = -c_d * w * fy * py * iz * iz
+                    a0, a1, a2, b1, b2 = _projection_rows(c_d * w, fx, sk, fy, px, py, pz)
                     ci = -c_i * w
                     for p in range(N_PAR):
                         j0, j1, j2 = jv[b, h, v, 0, p], jv[b, h, v, 1, p], jv[b, h, v, 2, p]
@@ -359,7 +344,7 @@ def term_rows(
                     px, py, pz = xv[b, h, vi, 0], xv[b, h, vi, 1], xv[b, h, vi, 2]
                     u = fx * px / pz + sk * py / pz + cx
                     vv = fy * py / pz + cy
-                    val, gu, gv = _bilinear_at(sdf, b, h, u, vv, sil_consts)
+                    val, gu, gv = bilinear_point(sdf, b, h, u, vv, sil_consts)
                     wk = bw[b, h, k]
                     r[b, ro + k] = c_s * (wk * val)
                     iz = 1.0 / pz
@@ -391,12 +376,7 @@ def term_rows(
                     vv = fy * py / pz + cy
                     r[b, ro + 2 * jk] = c_k * ((u - key_uv[b, nk * h + jk, 0]) * kv)
                     r[b, ro + 2 * jk + 1] = c_k * ((vv - key_uv[b, nk * h + jk, 1]) * kv)
-                    iz = 1.0 / pz
-                    a0 = c_k * kv * fx * iz
-                    a1 = c_k * kv * sk * iz
-                    a2 = -c_k * kv * (fx * px + sk * py) * iz * iz
-                    b1 = c_k * kv * fy * iz
-                    b2 = -c_k * kv * fy * py * iz * iz
+                    a0, a1, a2, b1, b2 = _projection_rows(c_k * kv, fx, sk, fy, px, py, pz)
                     for p in range(N_PAR):
                         if src < nj:
                             j0, j1, j2 = jr[b, h, src, 0, p], jr[b, h, src, 1, p], jr[b, h, src, 2, p]

@@ -333,36 +333,43 @@ def kinematics(aa, rest_j, jdirs, parents, rot, q, c, dc, omega, offs, e, dr):  
                             dr[b, h, k - 1, i, 2 * 3 + col] = v0 * r1 - v1 * r0
 
 
+@njit(cache=True, inline="always")
+def bilinear_point(img, b, c, uu, vv, consts):  # pragma: no cover
+    """One point of :func:`bilinear`: the value at ``(uu, vv)`` of ``img[b, c]`` and its derivatives ``d/du``,
+    ``d/dv`` (0 along an axis where the point is clamped). ``consts`` as :func:`bilinear`."""
+    zero, one, wm1, hm1, wm2, hm2 = consts[0], consts[1], consts[2], consts[3], consts[4], consts[5]
+    bad = not (np.isfinite(uu) and np.isfinite(vv))
+    u = zero if bad else min(max(uu, zero), wm1)
+    v = zero if bad else min(max(vv, zero), hm1)
+    u0 = min(np.floor(u), wm2)
+    v0 = min(np.floor(v), hm2)
+    fu, fv = u - u0, v - v0
+    r, k = int(v0), int(u0)
+    g00, g01 = img[b, c, r, k], img[b, c, r, k + 1]
+    g10, g11 = img[b, c, r + 1, k], img[b, c, r + 1, k + 1]
+    top = (one - fu) * g00 + fu * g01
+    bot = (one - fu) * g10 + fu * g11
+    val = np.nan if bad else (one - fv) * top + fv * bot
+    du = (one - fv) * (g01 - g00) + fv * (g11 - g10)
+    gu = du if (uu >= zero and uu <= wm1) else zero * du
+    gv = (bot - top) if (vv >= zero and vv <= hm1) else zero * (bot - top)
+    return val, gu, gv
+
+
 @njit(cache=True)
 def bilinear(img, uv, consts, out, grad, with_grad):  # pragma: no cover
     """:func:`~hands.papers.rgb2hands.energies.sample_bilinear` in one pass (no ``fastmath``: NaN points must
     stay NaN). ``img (B, C, H, W)``, ``uv (B, C, N, 2)``, ``consts = [0, 1, W - 1, H - 1, W - 2, H - 2]`` in the
     images' dtype (so every operation is in that dtype, as torch's), ``out (B, C, N)``, ``grad (B, C, N, 2)``
     (written when ``with_grad``). The same operations in the same order as the torch formulation."""
-    n_b, n_c, _, w = img.shape
-    zero, one, wm1, hm1, wm2, hm2 = consts[0], consts[1], consts[2], consts[3], consts[4], consts[5]
-    for b in range(n_b):
-        for c in range(n_c):
+    for b in range(img.shape[0]):
+        for c in range(img.shape[1]):
             for n in range(uv.shape[2]):
-                uu, vv = uv[b, c, n, 0], uv[b, c, n, 1]
-                bad = not (np.isfinite(uu) and np.isfinite(vv))
-                u = zero if bad else min(max(uu, zero), wm1)
-                v = zero if bad else min(max(vv, zero), hm1)
-                u0 = min(np.floor(u), wm2)
-                v0 = min(np.floor(v), hm2)
-                fu, fv = u - u0, v - v0
-                r, k = int(v0), int(u0)
-                g00, g01 = img[b, c, r, k], img[b, c, r, k + 1]
-                g10, g11 = img[b, c, r + 1, k], img[b, c, r + 1, k + 1]
-                top = (one - fu) * g00 + fu * g01
-                bot = (one - fu) * g10 + fu * g11
-                out[b, c, n] = np.nan if bad else (one - fv) * top + fv * bot
+                val, gu, gv = bilinear_point(img, b, c, uv[b, c, n, 0], uv[b, c, n, 1], consts)
+                out[b, c, n] = val
                 if with_grad:
-                    inside_u = uu >= zero and uu <= wm1
-                    inside_v = vv >= zero and vv <= hm1
-                    du = (one - fv) * (g01 - g00) + fv * (g11 - g10)
-                    grad[b, c, n, 0] = du if inside_u else zero * du
-                    grad[b, c, n, 1] = (bot - top) if inside_v else zero * (bot - top)
+                    grad[b, c, n, 0] = gu
+                    grad[b, c, n, 1] = gv
 
 
 @njit(cache=True)

@@ -805,18 +805,12 @@ def prepare_observations(
 
 # ------------------------------------------------------------------------------------------ terms
 def _plain_cpu(*tensors: Tensor) -> bool:
-    """Whether a compiled loop may replace torch operations on ``tensors``: numba present, CPU tensors of one
-    float dtype (float32/64), no gradient to record and no ``torch.func`` transform active."""
+    """:func:`hands._numba.plain_cpu` (numba present, plain CPU float tensors) and this module's compiled loops
+    importable."""
+    from hands._numba import plain_cpu
     from hands.papers.rgb2hands import _kernels
 
-    dt = tensors[0].dtype
-    return (
-        _kernels.AVAILABLE
-        and dt in (torch.float32, torch.float64)
-        and all(t.device.type == "cpu" and t.dtype == dt for t in tensors)
-        and not (torch.is_grad_enabled() and any(t.requires_grad for t in tensors))
-        and not torch._C._are_functorch_transforms_active()
-    )
+    return _kernels.AVAILABLE and plain_cpu(*tensors)
 
 
 def _compiled_lookup_ok(img: Tensor, uv: Tensor) -> bool:

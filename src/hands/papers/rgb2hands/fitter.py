@@ -32,20 +32,23 @@ Jacobian: the hand model's derivatives in closed form (:meth:`StackedPoser.jacob
 <hands.papers.rgb2hands.energies.StackedPoser.jacobian>`: the left Jacobian of SO(3) carried down the kinematic
 chain, the pose correctives, the shape) chained with every term's own derivative, held per hand
 (:class:`hands.fitting.lm.BlockJacobian`: the zeros between the hands are never formed, ``J^T J`` is two 61 x 61
-products plus the few coupling rows) and computed by compiled loops (:mod:`hands.papers.rgb2hands._kernels`, numba;
-the torch formulation runs where numba is missing). The residuals come from the same pass (``lookahead``). The
-``torch.func`` and finite-difference Jacobians remain selectable (``FitterConfig.jacobian``) and are what the tests
-check the closed form against.
+products plus the few coupling rows). With numba the whole pass - posing, every term's residuals and rows - is two
+compiled calls (:mod:`hands.papers.rgb2hands._fused`), and so are the selections' meshes (:meth:`Tracker.
+posed_meshes`) and the LM's own bookkeeping (:mod:`hands.fitting._compiled`); the torch formulation
+(``analytic_jacobian(backend="torch")``) runs where numba is missing and is what the fused pass is tested against.
+The residuals come from the same pass (``lookahead``). The ``torch.func`` and finite-difference Jacobians remain
+selectable (``FitterConfig.jacobian``) and are what the tests check the closed form against.
 
-Speed (``python benchmarks/bench_rgb2hands_fit.py --sequences 4 --frames 6 --threads 1 2 --dtype float32``, 64 px,
-10 LM iterations in 2 segments, process CPU time, 2026-12-16; this VM's speed drifts by ~1.5x between runs, so
-compare within one run): batched over 4 sequences on one thread 35-53 ms per frame, 4.9x faster than coloured
-forward mode (the previous default) in the same run (53 vs 260 ms); one sequence at a time 92 ms (4.7x); 2 threads
-52 ms wall. The target of 20 ms is NOT met: besides the Jacobian (~1.8 ms per batched call, 12 calls per frame),
-the boundary selection renders (2 per frame, ~1.5-2 ms each), the observation preprocessing (~2-3 ms), the collision
-radii and the dispatch of ~300 small torch operations per iteration remain. One LM segment in float64 reaches its
-energy 22x faster than ``scipy.optimize.least_squares(method="lm")`` with its own finite differences (target 10x),
-1.6x when scipy is given our analytic Jacobian (the Jacobian is what makes the difference).
+Speed (``python benchmarks/bench_rgb2hands_fit.py --sequences 16 --frames 6 --threads 1 --dtype float32 --jacobian
+analytic --scipy-frames 2 --workers 2``, 64 px, 10 LM iterations in 2 segments, 2026-12-16; this VM's speed drifts
+by ~1.5x between runs, so compare within one run): one sequence at a time 18.0 ms per frame (the 20-ms target of
+the issue; 54.5 ms before the fused pass and the compiled LM loop), 16 sequences batched 14.5 ms, the same 16 on
+two worker processes (:class:`~hands.papers.rgb2hands.parallel.TrackerPool`) 8.0 ms wall. What remains per frame
+at one sequence: the LM (~9 ms: 12 Jacobian passes of ~0.3 ms, 10 normal-equation passes of ~0.25 ms, the steps),
+the two selections (~6 ms, mostly the boundary renders and their distance transform) and the observation
+preprocessing (~2 ms). One LM segment in float64 reaches its energy 31x faster than
+``scipy.optimize.least_squares(method="lm")`` with its own finite differences (target 10x), 2x when scipy is given
+our analytic Jacobian (the Jacobian is what makes the difference).
 """
 
 from __future__ import annotations
