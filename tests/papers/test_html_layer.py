@@ -189,7 +189,9 @@ def test_photometric_loss_zero_at_truth_and_descent_from_perturbed_translation(m
     layer = TexturedHand(model, s)
     orient, transl_true, K = scene(model, px)
     tex = smooth_texture(s)
-    target = layer(None, None, orient, transl_true, tex, K, px).image.detach()
+    # the target through the same (recording) path as the fit: a no-grad forward takes the hand model's compiled
+    # path, equal to rounding only, and the loss at the truth would be ~1e-16 instead of 0
+    target = layer(None, None, orient, transl_true.clone().requires_grad_(), tex, K, px).image.detach()
     t_true = transl_true.clone().requires_grad_()
     at_truth = layer(None, None, orient, t_true, tex, K, px)
     loss0 = photometric_loss(at_truth.image, target, at_truth.mask)

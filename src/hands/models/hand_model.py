@@ -4,7 +4,9 @@ The forward is :func:`hands.models.lbs.lbs_prepared` (differentiable, ``torch.fu
 tensors (no gradient to record, no ``torch.func`` transform: inference, evaluation, the fitters' selections) it
 takes a compiled path instead when numba imports (:mod:`hands.models._lbs_compiled`: the same GEMMs in torch, the
 rotations, the chain and the per-vertex transforms in compiled loops; equal to the torch path to rounding, 2-4x
-faster than smplx's MANO layer, ``benchmarks/bench_lbs.py``).
+faster than smplx's MANO layer, ``benchmarks/bench_lbs.py``). So the same call may differ in the last bits (~1e-16
+m in float64) between a plain and a gradient-recording evaluation; compare such results with a tolerance, or make
+both through the same path (``hands.models.hand_model._COMPILED = False`` turns the compiled path off).
 
 Example:
     >>> model = load_hand_model("builtin", side="right")
