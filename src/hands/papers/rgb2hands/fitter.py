@@ -373,9 +373,10 @@ class Tracker:
         needs no separate residual pass with ``lookahead``).
 
         ``backend``: ``"fused"`` (the whole pass in two compiled calls, :mod:`hands.papers.rgb2hands._fused`;
-        needs numba), ``"torch"`` (the model's derivatives from :meth:`StackedPoser.jacobian`, the terms' rows
-        assembled in torch; the reference the fused pass is tested against), ``"auto"``: fused when numba
-        imports."""
+        needs numba), ``"torch"`` (the assembly before the fused pass: the model's derivatives from
+        :meth:`StackedPoser.jacobian` and each term's rows written term by term in torch, with the compiled loops
+        of :mod:`hands.papers.rgb2hands._kernels` where numba has them; the reference the fused pass is tested
+        against), ``"auto"``: fused when numba imports."""
         from hands.fitting.lm import BlockJacobian
 
         if backend not in ("auto", "fused", "torch"):
